@@ -1,0 +1,134 @@
+"""Loading a frame's pixels: colour as float32 RGB [H, W, 3] in [0, 1], depth as float32 metres [H, W].
+
+Contract:
+- `load_rgb(path, downscale=1)`: 8- or 16-bit, grey, RGB or RGBA files; RGBA is composited over a uniform
+  `background` (default 1.0, white, the NeRF-synthetic convention). Returns float32 [H, W, 3] in [0, 1].
+- `load_depth(path, depth_scale, downscale=1)`: a uint16 PNG (or any integer/float PNG/TIFF, or `.npy`) holding
+  depth * `depth_scale` (7-Scenes: millimetres, depth_scale=1000). 0, 65535 (uint16) and non-finite values
+  mean "no depth" and come out as 0. Returns float32 metres [H, W], 0 = invalid.
+- `downscale` = N ≥ 1 resizes to (max(1, round(W / N)), max(1, round(H / N))), the same size as
+  `Intrinsics.scaled(1 / N)`: colour with cv2.INTER_AREA, depth with cv2.INTER_NEAREST_EXACT (pixel-centre
+  correct nearest neighbour, so invalid pixels never blend with valid ones).
+- `load_frame(frame, downscale=1)` → (rgb, depth or None, intrinsics scaled to match).
+- `strip_image_suffix(name)`: frame name from an image file name (drops ``./`` and one known image suffix,
+  including the 7-Scenes ``.color.png``/``.color.jpg``), e.g. ``frame-000020.color.jpg`` → ``frame-000020``.
+Unreadable files raise DatasetError naming the file; missing files raise FileNotFoundError.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..errors import DatasetError, InputError
+from .base import Frame, Intrinsics
+
+# Suffixes (lower case) recognised as image files.
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".webp")
+# Compound suffixes tried first when turning a file name into a frame name (7-Scenes style).
+_COMPOUND_SUFFIXES = (".color.png", ".color.jpg", ".color.jpeg")
+
+
+def strip_image_suffix(name: str) -> str:
+    """``./seq-01/frame-000000.color.png`` → ``seq-01/frame-000000``; names without a known suffix unchanged."""
+    name = name.strip().replace("\\", "/")
+    while name.startswith("./"):
+        name = name[2:]
+    lower = name.lower()
+    for suffix in _COMPOUND_SUFFIXES + IMAGE_SUFFIXES:
+        if lower.endswith(suffix):
+            return name[: -len(suffix)]
+    return name
+
+
+def _target_size(width: int, height: int, downscale: float) -> tuple[int, int]:
+    if not downscale >= 1.0:
+        raise InputError(f"downscale must be >= 1, got {downscale}")
+    return max(1, round(width / downscale)), max(1, round(height / downscale))
+
+
+def _read_unchanged(path: Path) -> np.ndarray:
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"image file not found: {path}")
+    data = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if data is None:
+        raise DatasetError(f"{path}: cannot decode the image")
+    return data
+
+
+def load_rgb(path: Path, downscale: float = 1.0, background: float = 1.0) -> np.ndarray:
+    """Colour image as float32 RGB [H, W, 3] in [0, 1], optionally downscaled by `downscale` (INTER_AREA)."""
+    data = _read_unchanged(Path(path))
+    if data.dtype == np.uint8:
+        img = data.astype(np.float32) / 255.0
+    elif data.dtype == np.uint16:
+        img = data.astype(np.float32) / 65535.0
+    elif data.dtype in (np.float32, np.float64):
+        img = data.astype(np.float32)
+    else:
+        raise DatasetError(f"{path}: unsupported colour image dtype {data.dtype}")
+    if img.ndim == 2:
+        img = np.repeat(img[:, :, None], 3, axis=2)
+    elif img.shape[2] == 4:
+        alpha = img[:, :, 3:4]
+        img = cv2.cvtColor(img[:, :, :3], cv2.COLOR_BGR2RGB) * alpha + background * (1.0 - alpha)
+    elif img.shape[2] == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    else:
+        raise DatasetError(f"{path}: unsupported number of channels {img.shape[2]}")
+    height, width = img.shape[:2]
+    size = _target_size(width, height, downscale)
+    if size != (width, height):
+        img = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
+    return np.ascontiguousarray(np.clip(img, 0.0, 1.0), dtype=np.float32)
+
+
+def load_depth(path: Path, depth_scale: float, downscale: float = 1.0) -> np.ndarray:
+    """Depth map as float32 metres [H, W] (0 = no depth), optionally downscaled (nearest neighbour)."""
+    path = Path(path)
+    if not depth_scale > 0:
+        raise InputError(f"depth_scale must be positive, got {depth_scale}")
+    if path.suffix.lower() == ".npy":
+        if not path.is_file():
+            raise FileNotFoundError(f"depth file not found: {path}")
+        try:
+            raw = np.load(path)
+        except (OSError, ValueError) as e:
+            raise DatasetError(f"{path}: cannot read the depth array ({e})") from None
+    else:
+        raw = _read_unchanged(path)
+    if raw.ndim == 3:
+        raw = raw[:, :, 0]
+    if raw.ndim != 2:
+        raise DatasetError(f"{path}: depth must be a single-channel image, got shape {raw.shape}")
+    invalid = ~np.isfinite(raw) if raw.dtype.kind == "f" else np.zeros(raw.shape, dtype=bool)
+    if raw.dtype == np.uint16:
+        invalid |= raw == 65535
+    depth = np.where(invalid, 0.0, raw.astype(np.float64) / depth_scale).astype(np.float32)
+    depth[depth < 0] = 0.0
+    height, width = depth.shape
+    size = _target_size(width, height, downscale)
+    if size != (width, height):
+        depth = cv2.resize(depth, size, interpolation=cv2.INTER_NEAREST_EXACT)
+    return np.ascontiguousarray(depth, dtype=np.float32)
+
+
+def load_frame(frame: Frame, downscale: float = 1.0) -> tuple[np.ndarray, np.ndarray | None, Intrinsics]:
+    """(rgb [H, W, 3], depth [H, W] metres or None, intrinsics of the returned images) of one frame."""
+    rgb = load_rgb(frame.image_path, downscale)
+    depth = None
+    if frame.depth_path is not None:
+        depth = load_depth(frame.depth_path, frame.depth_scale, downscale)
+    intrinsics = frame.intrinsics
+    height, width = rgb.shape[:2]
+    if (width, height) != (intrinsics.width, intrinsics.height):
+        intrinsics = intrinsics.scaled(1.0 / downscale)
+        if (width, height) != (intrinsics.width, intrinsics.height):
+            raise DatasetError(
+                f"{frame.image_path}: image is {width}x{height} after downscale but the intrinsics say "
+                f"{intrinsics.width}x{intrinsics.height}"
+            )
+    return rgb, depth, intrinsics
