@@ -226,6 +226,7 @@ def test_llff_round_trip(tmp_path: Path) -> None:
     assert len(ds.train_names) == 8 and "IMG_0000" not in ds.train_names
     assert ds.extra["bounds"]["IMG_0003"] == (4.0, 13.0)
     assert ds.extra["nerf_scale"] == pytest.approx(1.0 / 0.75)
+    json.dumps(ds.extra)  # extra goes into map.json
 
 
 def test_llff_errors(tmp_path: Path) -> None:
@@ -314,6 +315,7 @@ def test_colmap_undistortion(tmp_path: Path) -> None:
     assert frame.image_path.is_relative_to(tmp_path / "cache")
     assert frame.intrinsics == Intrinsics(30.0, 30.0, 30.0, 20.0, *size)
     assert ds.extra["distortion"]["a"] == [-0.2, 0.0, 0.0, 0.0]
+    json.dumps(ds.extra)  # extra goes into map.json
     # Expected: each undistorted pixel centre shows the blob at its distorted position (pycolmap's model).
     u, v = np.meshgrid(np.arange(size[0]) + 0.5, np.arange(size[1]) + 0.5)
     rays = np.stack([(u.ravel() - 30.0) / 30.0, (v.ravel() - 20.0) / 30.0, np.ones(u.size)], axis=1)

@@ -7,8 +7,8 @@ Contract:
 - Frames: every registered image (unregistered ones are skipped and counted in extra["unregistered"]),
   name = ``image.name`` without its image suffix (``seq1/frame00001.png`` → ``seq1/frame00001``), sorted.
 - Poses: COLMAP already stores cam_from_world in OpenCV axes. In pycolmap 4.2.1 ``image.cam_from_world()`` is a
-  METHOD returning a Rigid3d whose ``.matrix()`` is [3, 4]; `cam_from_world_from_rigid3d` is this reader's one
-  conversion (3x4 → 4x4 float64).
+  METHOD returning a Rigid3d whose ``.matrix()`` is [3, 4] (a property in older pycolmap; both are accepted);
+  `cam_from_world_from_rigid3d` is this reader's one conversion (3x4 → 4x4 float64).
 - Intrinsics: SIMPLE_PINHOLE / PINHOLE directly; SIMPLE_RADIAL, RADIAL, OPENCV, FULL_OPENCV have distortion:
   with `undistort=True` (default) undistorted PNG copies are written to `cache_dir` (default
   ``<root>/.logs_cache/undistorted``) and the frames point at them, with the same pinhole K (see undistort.py);
@@ -27,6 +27,7 @@ Contract:
 from __future__ import annotations
 
 import struct
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -39,8 +40,10 @@ from .images import strip_image_suffix
 from .undistort import opencv_distortion, undistort_frames
 
 
-def cam_from_world_from_rigid3d(rigid: pycolmap.Rigid3d) -> np.ndarray:
-    """pycolmap Rigid3d (cam_from_world, OpenCV axes) → 4x4 float64 cam_from_world."""
+def cam_from_world_from_rigid3d(rigid: pycolmap.Rigid3d | Callable[[], pycolmap.Rigid3d]) -> np.ndarray:
+    """pycolmap Rigid3d (cam_from_world, OpenCV axes), or the method returning it → 4x4 float64."""
+    if callable(rigid):  # image.cam_from_world is a method in pycolmap 4.x, a Rigid3d property in older ones
+        rigid = rigid()
     out = np.eye(4)
     out[:3, :4] = np.asarray(rigid.matrix(), dtype=np.float64)
     return out
@@ -133,7 +136,7 @@ def _load(
     camera_models: dict[str, str] = {}
     unregistered = 0
     for image in recon.images.values():
-        if not image.has_pose:
+        if not getattr(image, "has_pose", getattr(image, "registered", True)):
             unregistered += 1
             continue
         path = images / image.name
@@ -143,7 +146,7 @@ def _load(
         width, height = image_size(path)
         intr, coeffs = camera_intrinsics(camera, width, height, f"{model}: camera {image.camera_id}")
         name = strip_image_suffix(image.name)
-        frames.append(Frame(name, path, intr, cam_from_world_from_rigid3d(image.cam_from_world())))
+        frames.append(Frame(name, path, intr, cam_from_world_from_rigid3d(image.cam_from_world)))
         camera_models[name] = camera.model.name
         if coeffs:
             distortion[name] = coeffs
