@@ -10,7 +10,8 @@ Contract:
   This matches published readers (e.g. CambridgeDataloader-style loaders build [R | -R t] from these fields
   and invert it to get camera-to-world). `cam_from_world_from_cambridge` is this reader's one conversion.
 - Intrinsics are NOT in the text files; one of these is REQUIRED:
-  * `intrinsics`: an `Intrinsics` or (fx, fy, cx, cy) in pixels of the images on disk (all images share it);
+  * `intrinsics`: an `Intrinsics` or (fx, fy, cx, cy) in pixels of the images on disk (all images share it;
+    the images are used as stored, without undistortion);
   * a COLMAP model of the scene (e.g. hloc's / Sattler's re-triangulated Cambridge models): `colmap_model`
     (a folder, absolute or relative to root) or, when not given, ``<root>/sparse/0`` / ``<root>/sparse`` if
     present. Each image's camera is looked up by image name and scaled to the image size on disk; distorted
