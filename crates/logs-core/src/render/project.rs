@@ -1,0 +1,302 @@
+//! Stage 1 of rendering: project each 3-D Gaussian to a 2-D screen-space Gaussian (EWA splatting, 3DGS
+//! conventions).
+//!
+//! Contract, per Gaussian `i`:
+//! - `p = W·μ + t` in the camera (OpenCV axes); culled when `z < near` or `z > far`.
+//! - `Σ = R S Sᵀ Rᵀ`, `Σ_cam = W Σ Wᵀ`, `Σ' = J Σ_cam Jᵀ + 0.3·I` where `J` is the pinhole Jacobian at the mean with
+//!   `x/z`, `y/z` clamped to the frustum widened by 30 % of the half field of view on each side (3DGS), and
+//!   `0.3 px²` is the 3DGS low-pass dilation. The conic is `Σ'⁻¹`; culled when `det Σ' ≤ 0`.
+//! - mean `(fx·x/z + cx, fy·y/z + cy)` (unclamped), depth `z`, opacity `sigmoid(raw)`, colour
+//!   `max(0, SH(d) + 0.5)` with `d = (μ − camera centre)/‖·‖`.
+//! - The screen-space extent is the exact bounding box of the ellipse where `opacity·G ≥ 1/255`, i.e.
+//!   `dᵀ Σ'⁻¹ d ≤ 2 ln(255·opacity)`: outside it the rasterizer would skip the Gaussian anyway, so binning by it
+//!   changes no pixel. Gaussians with `opacity < 1/255` never contribute and are culled.
+//!
+//! `intermediates` is generic over the float type: the fast path runs it in f32, the plain reference renderer
+//! and the finite-difference tests in f64, so both render the very same function.
+
+use nalgebra::{Matrix2, Matrix2x3, Matrix3, RealField, Vector3};
+use rayon::prelude::*;
+
+use crate::camera::Camera;
+use crate::gaussians::{GaussianSet, Gaussians};
+use crate::se3::Pose;
+use crate::sh;
+
+/// Rendering settings shared by all stages.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RenderSettings {
+    /// Background colour added with the final transmittance.
+    pub background: [f32; 3],
+    /// Gaussians whose camera-space depth is below `near` or above `far` are culled.
+    pub near: f32,
+    pub far: f32,
+}
+
+impl Default for RenderSettings {
+    fn default() -> Self {
+        Self { background: [0.0; 3], near: 0.01, far: 1e10 }
+    }
+}
+
+/// Alpha below which a Gaussian is skipped at a pixel (3DGS).
+pub const ALPHA_MIN: f32 = 1.0 / 255.0;
+/// Alpha is clamped to this (3DGS).
+pub const ALPHA_MAX: f32 = 0.99;
+/// Compositing stops before a Gaussian that would bring the transmittance below this (3DGS).
+pub const T_MIN: f32 = 1e-4;
+/// Screen-space dilation added to the 2-D covariance diagonal, px² (3DGS low-pass filter).
+pub const COV2D_DILATION: f64 = 0.3;
+/// Extra fraction of the half field of view the Jacobian clamp allows beyond the image (3DGS: 1.3×).
+pub const FRUSTUM_MARGIN: f64 = 0.3;
+
+/// One projected Gaussian, as the rasterizer reads it (one cache line).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[repr(C, align(64))]
+pub struct Splat {
+    pub mean2d: [f32; 2],
+    /// Upper triangle `(a, b, c)` of the conic `Σ'⁻¹ = [[a, b], [b, c]]`.
+    pub conic: [f32; 3],
+    pub depth: f32,
+    pub opacity: f32,
+    pub color: [f32; 3],
+    /// Tile range `[x0, x1) × [y0, y1)`; empty when culled.
+    pub tiles: [u32; 4],
+    /// Half-widths of the pixel bounding box (for row-restricted rasterization).
+    pub extent: [f32; 2],
+}
+
+impl Splat {
+    pub fn is_visible(&self) -> bool {
+        self.tiles[0] < self.tiles[2] && self.tiles[1] < self.tiles[3]
+    }
+}
+
+/// The camera pose in the float type of a computation.
+#[derive(Clone, Copy, Debug)]
+pub struct View<T: RealField + Copy> {
+    pub rotation: Matrix3<T>,
+    pub translation: Vector3<T>,
+    pub center: Vector3<T>,
+    pub fx: T,
+    pub fy: T,
+    pub cx: T,
+    pub cy: T,
+    /// Clamp limits of `x/z` (negative side, positive side) and `y/z`.
+    pub lim_x: (T, T),
+    pub lim_y: (T, T),
+}
+
+impl<T: RealField + Copy> View<T> {
+    pub fn new(camera: &Camera, cam_from_world: &Pose) -> Self {
+        let cv = |x: f64| -> T { nalgebra::convert(x) };
+        let (w, h) = (camera.width as f64, camera.height as f64);
+        let (tan_x, tan_y) = (0.5 * w / camera.fx, 0.5 * h / camera.fy);
+        Self {
+            rotation: cam_from_world.rotation.map(cv),
+            translation: cam_from_world.translation.map(cv),
+            center: cam_from_world.camera_center().map(cv),
+            fx: cv(camera.fx),
+            fy: cv(camera.fy),
+            cx: cv(camera.cx),
+            cy: cv(camera.cy),
+            lim_x: (
+                cv(camera.cx / camera.fx + FRUSTUM_MARGIN * tan_x),
+                cv((w - camera.cx) / camera.fx + FRUSTUM_MARGIN * tan_x),
+            ),
+            lim_y: (
+                cv(camera.cy / camera.fy + FRUSTUM_MARGIN * tan_y),
+                cv((h - camera.cy) / camera.fy + FRUSTUM_MARGIN * tan_y),
+            ),
+        }
+    }
+}
+
+/// Everything the projection of one Gaussian computes; the backward pass recomputes and reuses it.
+#[derive(Clone, Copy, Debug)]
+pub struct Intermediates<T: RealField + Copy> {
+    pub quat_norm: T,
+    /// Normalised quaternion (w, x, y, z).
+    pub quat: [T; 4],
+    pub rot: Matrix3<T>,
+    pub scales: Vector3<T>,
+    pub cov3d: Matrix3<T>,
+    pub p_cam: Vector3<T>,
+    /// `x/z`, `y/z` after clamping and whether each was inside the clamp range.
+    pub tan_clamped: [T; 2],
+    pub tan_inside: [bool; 2],
+    pub jac: Matrix2x3<T>,
+    pub cov_cam: Matrix3<T>,
+    pub cov2d: Matrix2<T>,
+    pub conic: Matrix2<T>,
+    pub mean2d: [T; 2],
+    pub opacity: T,
+    /// Unit view direction and the distance it was normalised by.
+    pub dir: [T; 3],
+    pub dir_len: T,
+    /// `Σ_k basis_k·sh_k + 0.5` per channel, before the clamp at 0.
+    pub color_unclamped: [T; 3],
+}
+
+#[inline(always)]
+fn cv<T: RealField + Copy>(x: f64) -> T {
+    nalgebra::convert(x)
+}
+
+/// Rotation matrix of a unit quaternion (w, x, y, z).
+#[inline]
+pub fn quat_to_rotation<T: RealField + Copy>(q: [T; 4]) -> Matrix3<T> {
+    let [w, x, y, z] = q;
+    let one = T::one();
+    let two = cv::<T>(2.0);
+    Matrix3::new(
+        one - two * (y * y + z * z),
+        two * (x * y - w * z),
+        two * (x * z + w * y),
+        two * (x * y + w * z),
+        one - two * (x * x + z * z),
+        two * (y * z - w * x),
+        two * (x * z - w * y),
+        two * (y * z + w * x),
+        one - two * (x * x + y * y),
+    )
+}
+
+/// Project Gaussian `i`; `None` when it is culled by the near/far planes, a degenerate covariance, or an
+/// opacity too low to ever reach 1/255.
+#[inline]
+pub fn intermediates<T: RealField + Copy>(
+    gaussians: &GaussianSet<T>,
+    i: usize,
+    view: &View<T>,
+    settings: &RenderSettings,
+) -> Option<Intermediates<T>> {
+    let f = |x: f32| -> T { nalgebra::convert(x as f64) };
+    let m = gaussians.means[i];
+    let mean = Vector3::new(m[0], m[1], m[2]);
+    let p_cam = view.rotation * mean + view.translation;
+    let z = p_cam.z;
+    if z < f(settings.near) || z > f(settings.far) {
+        return None;
+    }
+    let opacity = T::one() / (T::one() + (-gaussians.raw_opacities[i]).exp());
+    if opacity < f(ALPHA_MIN) {
+        return None;
+    }
+
+    let q = gaussians.quats[i];
+    let quat_norm = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
+    let quat = q.map(|v| v / quat_norm);
+    let rot = quat_to_rotation(quat);
+    let ls = gaussians.log_scales[i];
+    let scales = Vector3::new(ls[0].exp(), ls[1].exp(), ls[2].exp());
+    let rs = rot * Matrix3::from_diagonal(&scales);
+    let cov3d = rs * rs.transpose();
+
+    let clamp = |r: T, lim: (T, T)| -> (T, bool) {
+        if r < -lim.0 {
+            (-lim.0, false)
+        } else if r > lim.1 {
+            (lim.1, false)
+        } else {
+            (r, true)
+        }
+    };
+    let (tx, in_x) = clamp(p_cam.x / z, view.lim_x);
+    let (ty, in_y) = clamp(p_cam.y / z, view.lim_y);
+    let jac = Matrix2x3::new(view.fx / z, T::zero(), -view.fx * tx / z, T::zero(), view.fy / z, -view.fy * ty / z);
+    let cov_cam = view.rotation * cov3d * view.rotation.transpose();
+    let mut cov2d = jac * cov_cam * jac.transpose();
+    cov2d[(0, 0)] += cv(COV2D_DILATION);
+    cov2d[(1, 1)] += cv(COV2D_DILATION);
+    let det = cov2d[(0, 0)] * cov2d[(1, 1)] - cov2d[(0, 1)] * cov2d[(1, 0)];
+    if det <= T::zero() || !det.is_finite() {
+        return None;
+    }
+    let conic = Matrix2::new(cov2d[(1, 1)], -cov2d[(0, 1)], -cov2d[(1, 0)], cov2d[(0, 0)]) / det;
+    let mean2d = [view.fx * p_cam.x / z + view.cx, view.fy * p_cam.y / z + view.cy];
+
+    let offset = mean - view.center;
+    let dir_len = offset.norm();
+    let dir = if dir_len > T::zero() {
+        [offset.x / dir_len, offset.y / dir_len, offset.z / dir_len]
+    } else {
+        [T::zero(), T::zero(), T::one()]
+    };
+    let degree = gaussians.sh_degree;
+    let mut basis = [T::zero(); 16];
+    sh::basis(degree, dir, &mut basis);
+    let coeffs = gaussians.sh_of(i);
+    let mut color_unclamped = [cv::<T>(0.5); 3];
+    for (k, b) in basis.iter().enumerate().take(gaussians.num_sh_coeffs()) {
+        for (ch, out) in color_unclamped.iter_mut().enumerate() {
+            *out += *b * coeffs[3 * k + ch];
+        }
+    }
+
+    Some(Intermediates {
+        quat_norm,
+        quat,
+        rot,
+        scales,
+        cov3d,
+        p_cam,
+        tan_clamped: [tx, ty],
+        tan_inside: [in_x, in_y],
+        jac,
+        cov_cam,
+        cov2d,
+        conic,
+        mean2d,
+        opacity,
+        dir,
+        dir_len,
+        color_unclamped,
+    })
+}
+
+/// Side length of a square tile, in pixels.
+pub const TILE: u32 = 16;
+
+/// The splat of Gaussian `i` (culled splats have an empty tile range).
+#[inline]
+pub fn splat(gaussians: &Gaussians, i: usize, view: &View<f32>, camera: &Camera, settings: &RenderSettings) -> Splat {
+    let Some(it) = intermediates::<f32>(gaussians, i, view, settings) else {
+        return Splat::default();
+    };
+    // Ellipse bounding box at the level set where opacity·G = 1/255, with a hair of margin for rounding.
+    let level = 2.0 * (it.opacity / ALPHA_MIN).ln();
+    let ex = (level * it.cov2d[(0, 0)]).sqrt() * 1.0001 + 0.01;
+    let ey = (level * it.cov2d[(1, 1)]).sqrt() * 1.0001 + 0.01;
+    let [mx, my] = it.mean2d;
+    let (w, h) = (camera.width as f32, camera.height as f32);
+    if !(mx + ex >= 0.0 && mx - ex <= w && my + ey >= 0.0 && my - ey <= h) {
+        return Splat::default();
+    }
+    let tiles_x = camera.width.div_ceil(TILE);
+    let tiles_y = camera.height.div_ceil(TILE);
+    let tile = TILE as f32;
+    let x0 = ((mx - ex) / tile).floor().max(0.0) as u32;
+    let y0 = ((my - ey) / tile).floor().max(0.0) as u32;
+    let x1 = (((mx + ex) / tile).floor() as u32 + 1).min(tiles_x);
+    let y1 = (((my + ey) / tile).floor() as u32 + 1).min(tiles_y);
+    Splat {
+        mean2d: it.mean2d,
+        conic: [it.conic[(0, 0)], it.conic[(0, 1)], it.conic[(1, 1)]],
+        depth: it.p_cam.z,
+        opacity: it.opacity,
+        color: it.color_unclamped.map(|c| c.max(0.0)),
+        tiles: [x0, y0, x1, y1],
+        extent: [ex, ey],
+    }
+}
+
+/// Project all Gaussians in parallel. `[N]` splats, index-aligned with the Gaussians.
+pub fn project(gaussians: &Gaussians, camera: &Camera, cam_from_world: &Pose, settings: &RenderSettings) -> Vec<Splat> {
+    let view = View::<f32>::new(camera, cam_from_world);
+    (0..gaussians.len())
+        .into_par_iter()
+        .with_min_len(1024)
+        .map(|i| splat(gaussians, i, &view, camera, settings))
+        .collect()
+}
