@@ -19,11 +19,14 @@ pub mod error;
 pub mod fastmath;
 pub mod gaussians;
 pub mod grad;
+pub mod loss;
+pub mod optim;
 pub mod ply;
 pub mod render;
 pub mod se3;
 pub mod sh;
 pub mod synthetic;
+pub mod train;
 
 pub use camera::Camera;
 pub use error::{Error, Result};
