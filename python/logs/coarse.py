@@ -1,0 +1,337 @@
+"""Coarse localization: retrieval, covisibility clustering, SIFT matching, 2D-3D lifting, PnP-RANSAC.
+
+Contract of `CoarseLocalizer.localize(image, intrinsics)`:
+1. SIFT of the query (grey ``[H, W]``, same pixel convention as the map: centres at +0.5).
+2. Retrieval: the ``top_k`` mapping images by VLAD cosine similarity (`logs.retrieval`).
+3. Covisibility clustering (hloc semantics): retrieved images that share at least ``min_covisible_points``
+   3D points, directly or through other retrieved images, form a place; places are tried in order of size
+   (most retrieved images first; ties by best retrieval rank).
+4. Per place: the query is matched to each of its images (`match_mutual_nn`); each match whose mapping
+   keypoint has a triangulated point gives a 2D-3D correspondence (duplicates removed); PnP-RANSAC with
+   ``ransac_max_error`` px (12, the authors' value) and non-linear refinement on the inliers
+   (`pycolmap.estimate_and_refine_absolute_pose`, fixed seed, focal length fixed).
+5. Inliers are the correspondences that lie in front of the camera and reproject within ``ransac_max_error``
+   px under the refined pose (recounted after refinement, so every reported inlier satisfies this). The place
+   whose pose has the most inliers wins (hloc). A pose needs at least ``min_inliers`` inliers.
+The result is never a fallback pose: on failure ``status == "failed"``, ``cam_from_world is None`` and
+``reason`` is one of ``"no_matches"`` (no query keypoint matched any place image), ``"too_few_2d3d"``
+(fewer than ``min_correspondences`` 2D-3D correspondences in every place) or ``"pnp_failed"`` (RANSAC found
+no pose with ``min_inliers`` inliers); ``detail`` says more. When places fail differently, the reason of the
+place that got furthest is reported. Timings are seconds per stage.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pycolmap
+
+from .datasets.base import Frame, Intrinsics
+from .errors import InputError
+from .features import (
+    FEATURES_FILE,
+    Features,
+    SiftConfig,
+    extract_sift,
+    load_features,
+    match_mutual_nn,
+    read_grey,
+)
+from .retrieval import RetrievalIndex
+from .sfm import SparseModel, colmap_camera, load_sparse_model, matrix_from_rigid3d
+
+STATUS_OK = "ok"
+STATUS_FAILED = "failed"
+REASON_NO_MATCHES = "no_matches"
+REASON_TOO_FEW_2D3D = "too_few_2d3d"
+REASON_PNP_FAILED = "pnp_failed"
+_REASON_RANK = {REASON_NO_MATCHES: 0, REASON_TOO_FEW_2D3D: 1, REASON_PNP_FAILED: 2}
+
+
+@dataclass(frozen=True)
+class CoarseConfig:
+    """Settings of the coarse localizer."""
+
+    sift: SiftConfig = field(default_factory=SiftConfig)
+    top_k: int = 5  # retrieved mapping images (paper: 5-13)
+    min_covisible_points: int = 1  # shared 3D points that link two retrieved images into one place
+    ratio: float = 0.8  # ratio test on descriptor angles
+    match_triangulated_only: bool = False  # match only mapping keypoints with a 3D point (faster)
+    ransac_max_error: float = 12.0  # px
+    ransac_min_inlier_ratio: float = 0.01  # bounds the RANSAC trial count from below the true inlier ratio
+    min_correspondences: int = 6  # 2D-3D pairs needed to try PnP
+    min_inliers: int = 6  # PnP inliers needed to accept a pose
+    seed: int = 0
+
+
+@dataclass
+class CoarseResult:
+    """What the coarse localizer found for one query (see the module docstring)."""
+
+    status: str  # "ok" or "failed"
+    reason: str | None  # None when ok; "no_matches" | "too_few_2d3d" | "pnp_failed"
+    detail: str
+    cam_from_world: np.ndarray | None  # [4, 4] float64 when ok
+    num_inliers: int
+    num_correspondences: int  # 2D-3D pairs of the chosen (or last tried) place
+    retrieved: list[str]  # top-k mapping image names, best first
+    place: list[str]  # mapping images of the place that gave the pose (empty when failed)
+    keypoints: np.ndarray  # [N, 2] float32, all query keypoints
+    inlier_keypoints: np.ndarray  # [M, 2] float64, query 2D points of the PnP inliers
+    inlier_points3d: np.ndarray  # [M, 3] float64, their 3D points (world)
+    timings: dict[str, float]  # seconds: features, retrieval, clustering, matching, pnp, total
+
+    @property
+    def ok(self) -> bool:
+        return self.status == STATUS_OK
+
+
+@dataclass
+class _Attempt:
+    reason: str | None
+    detail: str
+    num_correspondences: int = 0
+    pose: np.ndarray | None = None
+    inlier_keypoints: np.ndarray | None = None
+    inlier_points3d: np.ndarray | None = None
+    num_inliers: int = 0
+
+
+class CoarseLocalizer:
+    """Localizes query images against a map directory (sparse model, features, retrieval index)."""
+
+    def __init__(
+        self,
+        model: SparseModel,
+        features: dict[str, Features],
+        index: RetrievalIndex,
+        config: CoarseConfig | None = None,
+    ) -> None:
+        self.config = config or CoarseConfig()
+        if self.config.top_k < 1:
+            raise InputError(f"top_k must be at least 1, got {self.config.top_k}")
+        missing = [n for n in model.image_names if n not in features]
+        if missing:
+            raise InputError(f"features missing for {len(missing)} mapping images, e.g. {missing[0]!r}")
+        self.model = model
+        self.features = features
+        self.index = index
+        self._image_index = {name: i for i, name in enumerate(model.image_names)}
+        unknown = [n for n in index.names if n not in self._image_index]
+        if unknown:
+            raise InputError(
+                f"retrieval index names {len(unknown)} images not in the model, e.g. {unknown[0]!r}"
+            )
+        self._point_of_keypoint = model.point_of_keypoint([len(features[n]) for n in model.image_names])
+        self._points_of_image = model.points_of_images()
+
+    @staticmethod
+    def load(map_dir: str | os.PathLike[str], config: CoarseConfig | None = None) -> CoarseLocalizer:
+        """Load ``sparse/``, ``features.npz`` and ``retrieval.npz`` from a map directory."""
+        map_dir = Path(map_dir)
+        return CoarseLocalizer(
+            load_sparse_model(map_dir),
+            load_features(map_dir / FEATURES_FILE),
+            RetrievalIndex.load(map_dir),
+            config,
+        )
+
+    def localize_frame(self, frame: Frame) -> CoarseResult:
+        """`localize` the frame's image with its intrinsics (its pose is not used)."""
+        return self.localize(read_grey(frame.image_path), frame.intrinsics)
+
+    def localize(self, image: np.ndarray, intrinsics: Intrinsics) -> CoarseResult:
+        """Coarse pose of a grey query image ``[H, W]`` (float in [0, 1] or uint8)."""
+        cfg = self.config
+        image = np.asarray(image)
+        if image.ndim != 2:
+            raise InputError(f"query must be a grey [H, W] image, got shape {image.shape}")
+        if (image.shape[1], image.shape[0]) != (intrinsics.width, intrinsics.height):
+            raise InputError(
+                f"query is {image.shape[1]}x{image.shape[0]} but intrinsics say {intrinsics.width}x{intrinsics.height}"
+            )
+        timings: dict[str, float] = {}
+        t_start = time.perf_counter()
+        query = extract_sift(image, cfg.sift)
+        timings["features"] = time.perf_counter() - t_start
+
+        t0 = time.perf_counter()
+        retrieved, _ = self.index.query(query.descriptors, min(cfg.top_k, len(self.index.names)))
+        timings["retrieval"] = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        places = self.covisibility_clusters([self._image_index[n] for n in retrieved])
+        timings["clustering"] = time.perf_counter() - t0
+
+        timings["matching"] = 0.0
+        timings["pnp"] = 0.0
+        camera = colmap_camera(intrinsics)
+        best: _Attempt | None = None
+        best_place: list[int] = []
+        worst_failure: _Attempt | None = None
+        for place in places:
+            attempt = self._try_place(query, place, camera, timings)
+            if attempt.reason is None:
+                if best is None or attempt.num_inliers > best.num_inliers:
+                    best, best_place = attempt, place
+            elif worst_failure is None or _REASON_RANK[attempt.reason] > _REASON_RANK[worst_failure.reason]:
+                worst_failure = attempt
+        timings["total"] = time.perf_counter() - t_start
+
+        empty2 = np.zeros((0, 2))
+        if best is None:
+            failure = worst_failure or _Attempt(REASON_NO_MATCHES, "nothing retrieved")
+            return CoarseResult(
+                status=STATUS_FAILED,
+                reason=failure.reason,
+                detail=failure.detail,
+                cam_from_world=None,
+                num_inliers=failure.num_inliers,
+                num_correspondences=failure.num_correspondences,
+                retrieved=retrieved,
+                place=[],
+                keypoints=query.keypoints,
+                inlier_keypoints=empty2,
+                inlier_points3d=np.zeros((0, 3)),
+                timings=timings,
+            )
+        return CoarseResult(
+            status=STATUS_OK,
+            reason=None,
+            detail=best.detail,
+            cam_from_world=best.pose,
+            num_inliers=best.num_inliers,
+            num_correspondences=best.num_correspondences,
+            retrieved=retrieved,
+            place=[self.model.image_names[i] for i in best_place],
+            keypoints=query.keypoints,
+            inlier_keypoints=best.inlier_keypoints,
+            inlier_points3d=best.inlier_points3d,
+            timings=timings,
+        )
+
+    def covisibility_clusters(self, image_indices: list[int]) -> list[list[int]]:
+        """Group images (indices into the model, in retrieval order) into places; largest place first."""
+        remaining = list(dict.fromkeys(image_indices))
+        rank = {image: r for r, image in enumerate(remaining)}
+        clusters: list[list[int]] = []
+        visited: set[int] = set()
+        for seed in remaining:
+            if seed in visited:
+                continue
+            cluster: list[int] = []
+            stack = [seed]
+            visited.add(seed)
+            while stack:
+                current = stack.pop()
+                cluster.append(current)
+                for other in remaining:
+                    if (
+                        other not in visited
+                        and self._num_shared_points(current, other) >= self.config.min_covisible_points
+                    ):
+                        visited.add(other)
+                        stack.append(other)
+            clusters.append(sorted(cluster, key=rank.__getitem__))
+        clusters.sort(key=lambda c: (-len(c), rank[c[0]]))
+        return clusters
+
+    def _num_shared_points(self, a: int, b: int) -> int:
+        return int(
+            np.intersect1d(self._points_of_image[a], self._points_of_image[b], assume_unique=True).size
+        )
+
+    def _try_place(
+        self, query: Features, place: list[int], camera: pycolmap.Camera, timings: dict[str, float]
+    ) -> _Attempt:
+        cfg = self.config
+        t0 = time.perf_counter()
+        pairs: list[np.ndarray] = []
+        num_matches = 0
+        for image in place:
+            descriptors = self.features[self.model.image_names[image]].descriptors
+            point_of_keypoint = self._point_of_keypoint[image]
+            if cfg.match_triangulated_only:
+                candidates = np.flatnonzero(point_of_keypoint >= 0)
+                matches = match_mutual_nn(query.descriptors, descriptors[candidates], ratio=cfg.ratio)
+                matches[:, 1] = candidates[matches[:, 1]]
+            else:
+                matches = match_mutual_nn(query.descriptors, descriptors, ratio=cfg.ratio)
+            num_matches += len(matches)
+            point_ids = point_of_keypoint[matches[:, 1]]
+            has_point = point_ids >= 0
+            pairs.append(np.stack([matches[has_point, 0], point_ids[has_point]], axis=1))
+        correspondences = np.unique(np.concatenate(pairs), axis=0) if pairs else np.zeros((0, 2), np.int64)
+        timings["matching"] += time.perf_counter() - t0
+        count = len(correspondences)
+        if num_matches == 0:
+            return _Attempt(REASON_NO_MATCHES, f"no query keypoint matched the {len(place)} place images")
+        if count < cfg.min_correspondences:
+            return _Attempt(
+                REASON_TOO_FEW_2D3D,
+                f"{count} 2D-3D correspondences from {num_matches} matches (need {cfg.min_correspondences})",
+                num_correspondences=count,
+            )
+
+        t0 = time.perf_counter()
+        points2d = query.keypoints[correspondences[:, 0]].astype(np.float64)
+        points3d = self.model.points[correspondences[:, 1]]
+        estimation = pycolmap.AbsolutePoseEstimationOptions()
+        estimation.estimate_focal_length = False
+        estimation.ransac.max_error = cfg.ransac_max_error
+        estimation.ransac.min_inlier_ratio = cfg.ransac_min_inlier_ratio
+        estimation.ransac.random_seed = cfg.seed
+        refinement = pycolmap.AbsolutePoseRefinementOptions()
+        refinement.refine_focal_length = False
+        refinement.refine_extra_params = False
+        answer = pycolmap.estimate_and_refine_absolute_pose(
+            points2d, points3d, camera, estimation, refinement
+        )
+        timings["pnp"] += time.perf_counter() - t0
+        num_inliers = 0 if answer is None else int(answer["num_inliers"])
+        if answer is None or num_inliers < cfg.min_inliers:
+            return _Attempt(
+                REASON_PNP_FAILED,
+                f"PnP-RANSAC found {num_inliers} inliers among {count} correspondences (need {cfg.min_inliers})",
+                num_correspondences=count,
+                num_inliers=num_inliers,
+            )
+        pose = matrix_from_rigid3d(answer["cam_from_world"])
+        mask = _reprojects_within(pose, camera, points2d, points3d, cfg.ransac_max_error)
+        num_inliers = int(mask.sum())
+        if num_inliers < cfg.min_inliers:
+            return _Attempt(
+                REASON_PNP_FAILED,
+                f"{num_inliers} of {count} correspondences reproject within {cfg.ransac_max_error} px after refinement",
+                num_correspondences=count,
+                num_inliers=num_inliers,
+            )
+        return _Attempt(
+            reason=None,
+            detail=f"{num_inliers} inliers among {count} correspondences",
+            num_correspondences=count,
+            pose=pose,
+            inlier_keypoints=points2d[mask],
+            inlier_points3d=points3d[mask],
+            num_inliers=num_inliers,
+        )
+
+
+def _reprojects_within(
+    cam_from_world: np.ndarray,
+    camera: pycolmap.Camera,
+    points2d: np.ndarray,
+    points3d: np.ndarray,
+    max_error: float,
+) -> np.ndarray:
+    """``[M]`` bool: the 3D point lies in front of the camera and projects within ``max_error`` px of its 2D point."""
+    cam = points3d @ cam_from_world[:3, :3].T + cam_from_world[:3, 3]
+    in_front = cam[:, 2] > 1e-9
+    fx, fy, cx, cy = camera.params
+    z = np.where(in_front, cam[:, 2], 1.0)
+    projected = np.stack([fx * cam[:, 0] / z + cx, fy * cam[:, 1] / z + cy], axis=1)
+    return in_front & (np.linalg.norm(projected - points2d, axis=1) <= max_error)

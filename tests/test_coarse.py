@@ -1,0 +1,144 @@
+"""Coarse localization on a six-frame half-size redkitchen map (skipped without the data)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from logs.coarse import CoarseConfig, CoarseLocalizer
+from logs.datasets.base import Frame, Intrinsics
+from logs.errors import InputError
+from logs.features import Features
+from logs.retrieval import RetrievalIndex, build_retrieval_index
+from logs.sfm import SfmConfig, SparseModel, triangulate
+
+DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "7scenes-redkitchen"
+MAP_INDICES = [0, 20, 40, 60, 80, 100]
+QUERY_INDICES = [30, 50, 70]
+
+pytestmark = pytest.mark.skipif(
+    not (DATA / "frame-000000.pose.txt").exists(), reason=f"7-Scenes redkitchen data not found at {DATA}"
+)
+
+
+def half_size_frame(index: int, out_dir: Path) -> Frame:
+    """Frame ``index`` of redkitchen with its colour image resized to 320x240 into ``out_dir``."""
+    name = f"frame-{index:06d}"
+    world_from_cam = np.loadtxt(DATA / f"{name}.pose.txt")
+    u, _, vt = np.linalg.svd(world_from_cam[:3, :3])
+    world_from_cam[:3, :3] = u @ vt
+    world_from_cam[3] = [0, 0, 0, 1]
+    image = cv2.imread(str(DATA / f"{name}.color.jpg"))
+    path = out_dir / f"{name}.png"
+    cv2.imwrite(str(path), cv2.resize(image, (320, 240), interpolation=cv2.INTER_AREA))
+    return Frame(
+        name=name,
+        image_path=path,
+        intrinsics=Intrinsics(525.0, 525.0, 320.0, 240.0, 640, 480).scaled(0.5),
+        cam_from_world=np.linalg.inv(world_from_cam),
+    )
+
+
+def pose_errors(estimate: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
+    centers = [-p[:3, :3].T @ p[:3, 3] for p in (estimate, truth)]
+    r = estimate[:3, :3] @ truth[:3, :3].T
+    return float(np.linalg.norm(centers[0] - centers[1])), math.degrees(
+        math.acos(float(np.clip((np.trace(r) - 1) / 2, -1, 1)))
+    )
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory: pytest.TempPathFactory):
+    images = tmp_path_factory.mktemp("images")
+    mapping = [half_size_frame(i, images) for i in MAP_INDICES]
+    queries = [half_size_frame(i, images) for i in QUERY_INDICES]
+    map_dir = tmp_path_factory.mktemp("map")
+    triangulate(mapping, map_dir, SfmConfig(progress=False))
+    build_retrieval_index(map_dir)
+    return map_dir, mapping, queries
+
+
+def test_held_out_queries_localize_within_a_few_cm(setup):
+    map_dir, _, queries = setup
+    localizer = CoarseLocalizer.load(map_dir)
+    for query in queries:
+        result = localizer.localize_frame(query)
+        assert result.status == "ok", (query.name, result.reason, result.detail)
+        assert result.reason is None
+        t_err, r_err = pose_errors(result.cam_from_world, query.cam_from_world)
+        assert t_err < 0.05 and r_err < 2.0, (query.name, t_err, r_err)
+        assert result.num_inliers >= 20
+        assert len(result.inlier_keypoints) == len(result.inlier_points3d) == result.num_inliers
+        assert result.keypoints.shape[1] == 2 and len(result.keypoints) >= result.num_inliers
+        assert len(result.retrieved) == 5 and set(result.place) <= set(result.retrieved)
+        assert set(result.timings) >= {"features", "retrieval", "clustering", "matching", "pnp", "total"}
+        # the inliers reproject within the RANSAC threshold under the returned pose
+        pose, k = result.cam_from_world, query.intrinsics
+        cam = result.inlier_points3d @ pose[:3, :3].T + pose[:3, 3]
+        proj = np.stack([k.fx * cam[:, 0] / cam[:, 2] + k.cx, k.fy * cam[:, 1] / cam[:, 2] + k.cy], axis=1)
+        err = np.linalg.norm(proj - result.inlier_keypoints, axis=1)
+        assert np.all(err < 12.0)
+
+
+def test_textureless_query_fails_cleanly(setup):
+    map_dir, _, queries = setup
+    localizer = CoarseLocalizer.load(map_dir)
+    result = localizer.localize(np.full((240, 320), 0.5, np.float32), queries[0].intrinsics)
+    assert result.status == "failed" and not result.ok
+    assert result.reason == "no_matches" and result.detail
+    assert result.cam_from_world is None and result.num_inliers == 0
+    assert len(result.keypoints) == 0 and len(result.inlier_keypoints) == 0
+
+
+def test_failure_reasons_name_the_stage(setup):
+    map_dir, _, queries = setup
+    too_few = CoarseLocalizer.load(map_dir, replace(CoarseConfig(), min_correspondences=10**6))
+    result = too_few.localize_frame(queries[1])
+    assert (result.status, result.reason, result.cam_from_world) == ("failed", "too_few_2d3d", None)
+    no_pose = CoarseLocalizer.load(map_dir, replace(CoarseConfig(), min_inliers=10**6))
+    result = no_pose.localize_frame(queries[1])
+    assert (result.status, result.reason, result.cam_from_world) == ("failed", "pnp_failed", None)
+
+
+def test_localization_is_deterministic(setup):
+    map_dir, _, queries = setup
+    a = CoarseLocalizer.load(map_dir).localize_frame(queries[0])
+    b = CoarseLocalizer.load(map_dir).localize_frame(queries[0])
+    np.testing.assert_array_equal(a.cam_from_world, b.cam_from_world)
+    assert a.retrieved == b.retrieved and a.num_inliers == b.num_inliers
+
+
+def test_query_size_must_match_intrinsics(setup):
+    map_dir, _, queries = setup
+    with pytest.raises(InputError):
+        CoarseLocalizer.load(map_dir).localize(np.zeros((100, 100), np.float32), queries[0].intrinsics)
+
+
+def test_covisibility_clusters_follow_shared_points():
+    # (point, image) observations: point 0 -> images {0, 1}; 1 -> {1, 2}; 2 -> {3, 4}; 3 -> {4}; 4 -> {5};
+    # image 6 sees nothing. Places: {0, 1, 2} (chained through 1), {3, 4}, {5}, {6}.
+    point_image = [(0, 0), (0, 1), (1, 1), (1, 2), (2, 3), (2, 4), (3, 4), (4, 5)]
+    model = SparseModel(
+        image_names=[f"i{n}" for n in range(7)],
+        points=np.zeros((5, 3)),
+        colors=np.zeros((5, 3), np.uint8),
+        errors=np.zeros(5),
+        track_point=np.array([p for p, _ in point_image]),
+        track_image=np.array([i for _, i in point_image]),
+        track_keypoint=np.zeros(len(point_image), np.int64),
+    )
+    one = Features(
+        np.zeros((1, 2), np.float32),
+        np.ones(1, np.float32),
+        np.zeros(1, np.float32),
+        np.zeros((1, 128), np.uint8),
+    )
+    features = {name: one for name in model.image_names}
+    index = RetrievalIndex(model.image_names, np.zeros((1, 128), np.float32), np.zeros((7, 128), np.float32))
+    localizer = CoarseLocalizer(model, features, index)
+    assert localizer.covisibility_clusters([3, 0, 6, 2, 4, 1, 5]) == [[0, 2, 1], [3, 4], [6], [5]]
+    assert localizer.covisibility_clusters([0, 2]) == [[0], [2]]  # linked only through image 1
