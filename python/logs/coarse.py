@@ -7,7 +7,9 @@ Contract of `CoarseLocalizer.localize(image, intrinsics)`:
    3D points, directly or through other retrieved images, form a place; places are tried in order of size
    (most retrieved images first; ties by best retrieval rank).
 4. Per place: the query is matched to each of its images (`match_mutual_nn`); each match whose mapping
-   keypoint has a triangulated point gives a 2D-3D correspondence (duplicates removed); PnP-RANSAC with
+   keypoint has a triangulated point gives a 2D-3D correspondence (duplicates removed; with
+   ``match_triangulated_only`` the query is matched only to those keypoints: faster, ratio test against
+   fewer competitors); PnP-RANSAC with
    ``ransac_max_error`` px (12, the authors' value) and non-linear refinement on the inliers
    (`pycolmap.estimate_and_refine_absolute_pose`, fixed seed, focal length fixed).
 5. Inliers are the correspondences that lie in front of the camera and reproject within ``ransac_max_error``

@@ -17,9 +17,10 @@ Contract:
 
 from __future__ import annotations
 
+import contextlib
 import os
 import tempfile
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -78,8 +79,20 @@ def _extractor(config: SiftConfig) -> pycolmap.FeatureExtractor:
         options.sift.num_octaves = config.num_octaves
         options.sift.peak_threshold = config.peak_threshold
         options.sift.edge_threshold = config.edge_threshold
-        _EXTRACTORS[config] = pycolmap.FeatureExtractor.create(options, pycolmap.Device.cpu)
+        with colmap_log_level(False):
+            _EXTRACTORS[config] = pycolmap.FeatureExtractor.create(options, pycolmap.Device.cpu)
     return _EXTRACTORS[config]
+
+
+@contextlib.contextmanager
+def colmap_log_level(verbose: bool) -> Iterator[None]:
+    """Inside the block, COLMAP logs errors only (INFO and WARNING too when ``verbose``)."""
+    previous = pycolmap.logging.minloglevel
+    pycolmap.logging.minloglevel = previous if verbose else 2
+    try:
+        yield
+    finally:
+        pycolmap.logging.minloglevel = previous
 
 
 def read_grey(path: str | os.PathLike[str]) -> np.ndarray:

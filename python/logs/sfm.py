@@ -25,12 +25,11 @@ Contract of `triangulate(frames, out_dir, config)`:
 
 from __future__ import annotations
 
-import contextlib
 import os
 import shutil
 import tempfile
 import time
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -45,6 +44,7 @@ from .features import (
     FEATURES_FILE,
     Features,
     SiftConfig,
+    colmap_log_level,
     extract_sift,
     match_mutual_nn,
     read_grey,
@@ -330,17 +330,6 @@ def matrix_from_rigid3d(rigid: pycolmap.Rigid3d) -> np.ndarray:
     out = np.eye(4)
     out[:3, :4] = np.asarray(rigid.matrix())
     return out
-
-
-@contextlib.contextmanager
-def colmap_log_level(verbose: bool) -> Iterator[None]:
-    """Silence COLMAP's INFO and WARNING logs inside the block unless ``verbose``."""
-    previous = pycolmap.logging.minloglevel
-    pycolmap.logging.minloglevel = previous if verbose else 2
-    try:
-        yield
-    finally:
-        pycolmap.logging.minloglevel = previous
 
 
 def _triangulate_colmap(
