@@ -170,3 +170,11 @@ def test_bad_input_raises(frames, tmp_path):
         triangulate([frames[0], frames[0]], tmp_path, CONFIG)
     with pytest.raises(InputError):
         triangulate(frames, tmp_path, replace(CONFIG, verification="magic"))
+
+
+def test_ransac_verification_gives_a_similar_model(frames, built, tmp_path):
+    map_dir, model = built
+    features = load_features(map_dir / FEATURES_FILE)
+    ransac = triangulate(frames, tmp_path, replace(CONFIG, verification="ransac"), features=features)
+    assert 0.7 * model.num_points < ransac.num_points < 1.3 * model.num_points
+    assert np.median(ransac.errors) < 1.0
