@@ -1,11 +1,15 @@
-//! Branch-free math the compiler can vectorise (std's `exp` is a libm call per lane).
+//! Branch-free math for the rasterizer's SIMD loops (std's `exp` is a libm call per lane), with the scalar
+//! twin it is tested against.
+
+use wide::{f32x8, u32x8};
 
 /// `exp(x)` for `x ≤ 0` (inputs below −87 give ≈ 0, positive inputs are clamped to 0, i.e. give 1).
 /// Cephes-style: round to `n = x·log2(e)`, Cody–Waite reduction, degree-6 polynomial, scale by `2ⁿ` through the
 /// exponent bits. Relative error ≈ 2e-7 — far below the 1/255 alpha quantum of the renderer.
 #[inline(always)]
 pub fn exp_neg(x: f32) -> f32 {
-    let x = x.clamp(-87.0, 0.0);
+    let x = if x < -87.0 { -87.0 } else { x };
+    let x = if x > 0.0 { 0.0 } else { x };
     // Round-to-nearest through the 1.5·2²³ magic constant: vectorises without SSE4.1's `round`.
     const MAGIC: f32 = 12_582_912.0;
     let n = (x * std::f32::consts::LOG2_E + MAGIC) - MAGIC;
@@ -17,12 +21,46 @@ pub fn exp_neg(x: f32) -> f32 {
     p = p * r + 1.666_666_5e-1;
     p = p * r + 0.5;
     let e = p * r * r + r + 1.0;
-    f32::from_bits(e.to_bits().wrapping_add(((n as i32) << 23) as u32))
+    // `n` as an integer without a float→int conversion (which does not vectorise with Rust's saturating
+    // `as`): after adding MAGIC, the low mantissa bits hold `n` in two's complement.
+    let n_bits = (x * std::f32::consts::LOG2_E + MAGIC).to_bits().wrapping_sub(MAGIC.to_bits());
+    f32::from_bits(e.to_bits().wrapping_add(n_bits << 23))
+}
+
+/// [`exp_neg`] on 8 lanes: the same reduction and polynomial, lane by lane.
+#[inline(always)]
+pub fn exp_neg_x8(x: f32x8) -> f32x8 {
+    const MAGIC: f32 = 12_582_912.0;
+    let x = x.fast_max(f32x8::splat(-87.0)).fast_min(f32x8::ZERO);
+    let shifted = x * f32x8::splat(std::f32::consts::LOG2_E) + f32x8::splat(MAGIC);
+    let n = shifted - f32x8::splat(MAGIC);
+    let r = x - n * f32x8::splat(0.693_359_4) - n * f32x8::splat(-2.121_944_4e-4);
+    let mut p = f32x8::splat(1.987_569_1e-4);
+    p = p * r + f32x8::splat(1.398_2e-3);
+    p = p * r + f32x8::splat(8.333_452e-3);
+    p = p * r + f32x8::splat(4.166_579_6e-2);
+    p = p * r + f32x8::splat(1.666_666_5e-1);
+    p = p * r + f32x8::splat(0.5);
+    let e = p * r * r + r + f32x8::ONE;
+    let n_bits: u32x8 = wide::bytemuck::cast::<f32x8, u32x8>(shifted) - u32x8::splat(MAGIC.to_bits());
+    let e_bits: u32x8 = wide::bytemuck::cast(e);
+    wide::bytemuck::cast(e_bits + (n_bits << 23u32))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn exp_neg_x8_matches_scalar_twin() {
+        for k in 0..20_000 {
+            let lanes: [f32; 8] = std::array::from_fn(|l| -90.0 * ((k * 8 + l) as f32 / 160_000.0) + 0.5);
+            let fast = exp_neg_x8(f32x8::from(lanes)).to_array();
+            for l in 0..8 {
+                assert_eq!(fast[l], exp_neg(lanes[l]), "x = {}", lanes[l]);
+            }
+        }
+    }
 
     #[test]
     fn exp_neg_matches_std_exp() {

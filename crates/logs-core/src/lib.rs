@@ -14,6 +14,9 @@
 //!   combined in a fixed order.
 //! - Images are row-major `[H, W, C]` flat `Vec<f32>`.
 
+// Index loops over several parallel arrays read more clearly than zipped iterators in the numeric kernels.
+#![allow(clippy::needless_range_loop)]
+
 pub mod camera;
 pub mod error;
 pub mod fastmath;

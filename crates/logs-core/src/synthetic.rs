@@ -79,3 +79,84 @@ pub fn random_scene(seed: u64, spec: &SceneSpec, camera: &Camera, cam_from_world
     }
     g
 }
+
+/// Half-sizes and centre of the box-shaped room of [`room_scene`], in world units.
+pub const ROOM_HALF_SIZE: [f64; 3] = [3.0, 2.0, 3.5];
+pub const ROOM_CENTER: [f64; 3] = [0.0, 0.0, 2.5];
+
+/// A textured room the way a trained map looks: flat Gaussians (σ about 1–3 cm in the wall, 2 mm across it),
+/// mostly opaque, on the inner walls of a box, placed where rays of `camera` at `cam_from_world` hit them.
+/// Colours follow a smooth multi-scale pattern of the wall position, so images have texture at every scale.
+pub fn room_scene(seed: u64, count: usize, sh_degree: usize, camera: &Camera, cam_from_world: &Pose) -> Gaussians {
+    let mut rng = Rng::new(seed);
+    let world_from_cam = cam_from_world.inverse();
+    let origin = world_from_cam.translation;
+    let k = num_sh_coeffs(sh_degree);
+    let mut g = Gaussians { sh_degree, ..Default::default() };
+    while g.len() < count {
+        // Oversample the view a little so the border of the image is covered too.
+        let u = rng.uniform(-0.1, 1.1) * camera.width as f64;
+        let v = rng.uniform(-0.1, 1.1) * camera.height as f64;
+        let ray_cam = Vector3::new((u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, 1.0);
+        let ray = world_from_cam.rotation * ray_cam.normalize();
+        let Some((hit, axis)) = box_exit(&origin, &ray) else { continue };
+        let normal = {
+            let mut n = Vector3::zeros();
+            n[axis] = if hit[axis] > ROOM_CENTER[axis] { -1.0 } else { 1.0 };
+            n
+        };
+        let p = hit + normal * rng.uniform(0.0, 0.004);
+        // Local frame (t1, t2, n): the Gaussian's thin axis along the wall normal.
+        let t1 = Vector3::from_fn(|r, _| if r == (axis + 1) % 3 { 1.0 } else { 0.0 });
+        let t2 = normal.cross(&t1);
+        let rot = nalgebra::Matrix3::from_columns(&[t1, t2, normal]);
+        let spin = nalgebra::Rotation3::from_axis_angle(
+            &nalgebra::Unit::new_normalize(normal),
+            rng.uniform(0.0, std::f64::consts::PI),
+        );
+        let q = nalgebra::UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(
+            spin.matrix() * rot,
+        ));
+        g.means.push([p.x as f32, p.y as f32, p.z as f32]);
+        let s = rng.uniform(-4.6, -3.5);
+        g.log_scales.push([s as f32, (s + rng.uniform(-0.3, 0.3)) as f32, -6.2]);
+        g.quats.push([q.w as f32, q.i as f32, q.j as f32, q.k as f32]);
+        g.raw_opacities.push(rng.uniform(0.5, 5.0) as f32);
+        let color = wall_color(&p);
+        for coeff in 0..k {
+            for ch in 0..3 {
+                let value = if coeff == 0 { (color[ch] - 0.5) / crate::sh::C0 } else { rng.uniform(-0.05, 0.05) };
+                g.sh.push(value as f32);
+            }
+        }
+    }
+    g
+}
+
+/// Where a ray from inside the room leaves it, and the axis of the wall it hits.
+fn box_exit(origin: &Vector3<f64>, ray: &Vector3<f64>) -> Option<(Vector3<f64>, usize)> {
+    let mut best: Option<(f64, usize)> = None;
+    for axis in 0..3 {
+        if ray[axis].abs() < 1e-12 {
+            continue;
+        }
+        let wall = ROOM_CENTER[axis] + ROOM_HALF_SIZE[axis] * ray[axis].signum();
+        let t = (wall - origin[axis]) / ray[axis];
+        if t > 0.0 && best.is_none_or(|(bt, _)| t < bt) {
+            best = Some((t, axis));
+        }
+    }
+    best.map(|(t, axis)| (origin + ray * t, axis))
+}
+
+/// A smooth, aperiodic colour pattern of the position (sums of sines at several scales).
+pub fn wall_color(p: &Vector3<f64>) -> [f64; 3] {
+    let wave = |a: f64, b: f64, c: f64, f: f64| (f * (a * p.x + b * p.y + c * p.z)).sin();
+    let r =
+        0.5 + 0.22 * wave(1.0, 0.3, 0.7, 2.1) + 0.15 * wave(0.2, 1.0, -0.5, 6.3) + 0.08 * wave(-0.7, 0.4, 1.0, 17.0);
+    let g =
+        0.5 + 0.22 * wave(0.4, -1.0, 0.2, 1.7) + 0.15 * wave(1.0, 0.1, 0.6, 5.1) + 0.08 * wave(0.3, 0.9, -0.8, 14.0);
+    let b =
+        0.5 + 0.22 * wave(-0.6, 0.5, 1.0, 2.5) + 0.15 * wave(0.7, -0.6, 0.2, 7.7) + 0.08 * wave(1.0, -0.2, 0.4, 19.0);
+    [r.clamp(0.02, 0.98), g.clamp(0.02, 0.98), b.clamp(0.02, 0.98)]
+}

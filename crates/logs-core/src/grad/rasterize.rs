@@ -14,8 +14,9 @@
 use rayon::prelude::*;
 
 use crate::render::project::{Splat, ALPHA_MAX, TILE};
-use crate::render::rasterize::{splat_alpha, splat_rows, tile_pixel_centers, TILE_PIXELS};
+use crate::render::rasterize::{splat_alpha_x8, splat_rows, tile_columns, ROW_VECS, TILE_PIXELS, TILE_VECS};
 use crate::render::RenderState;
+use wide::f32x8;
 
 const TS: usize = TILE as usize;
 
@@ -48,85 +49,100 @@ fn backward_tile(tx: u32, ty: u32, ids: &[u32], state: &RenderState, cot: &Image
     let cols = (state.camera.width - tx * TILE).min(TILE) as usize;
     let rows = (state.camera.height - ty * TILE).min(TILE) as usize;
     let bg = state.settings.background;
-    let (px, py) = tile_pixel_centers(tx, ty);
+    let xs = tile_columns(tx);
 
+    // Per pixel, as 32 eight-lane vectors: cotangents (r, g, b, depth, occupancy), T_final, n_contrib.
     let mut v = [[0.0f32; TILE_PIXELS]; 5];
     let mut final_t = [1.0f32; TILE_PIXELS];
-    let mut n_contrib = [0u32; TILE_PIXELS];
+    let mut n_contrib = [0.0f32; TILE_PIXELS];
+    let mut row_max = [0u32; TS];
     for r in 0..rows {
         for c in 0..cols {
             let p = r * TS + c;
-            let o = r * width + (ty * TILE) as usize * width + (tx * TILE) as usize + c;
+            let o = (ty * TILE) as usize * width + r * width + (tx * TILE) as usize + c;
             for (ch, v_ch) in v.iter_mut().take(3).enumerate() {
                 v_ch[p] = cot.v_color[3 * o + ch];
             }
             v[3][p] = cot.v_depth.map_or(0.0, |d| d[o]);
             v[4][p] = cot.v_occupancy.map_or(0.0, |d| d[o]);
             final_t[p] = state.final_t[o];
-            n_contrib[p] = state.n_contrib[o];
+            n_contrib[p] = state.n_contrib[o] as f32;
+            row_max[r] = row_max[r].max(state.n_contrib[o]);
         }
     }
-    let mut bg_dot = [0.0f32; TILE_PIXELS];
-    for p in 0..TILE_PIXELS {
-        bg_dot[p] = bg[0] * v[0][p] + bg[1] * v[1][p] + bg[2] * v[2][p];
-    }
+    let vecs = |a: &[f32; TILE_PIXELS]| -> [f32x8; TILE_VECS] {
+        std::array::from_fn(|k| f32x8::from(<[f32; 8]>::try_from(&a[8 * k..8 * k + 8]).unwrap()))
+    };
+    let v = [vecs(&v[0]), vecs(&v[1]), vecs(&v[2]), vecs(&v[3]), vecs(&v[4])];
+    let final_t = vecs(&final_t);
+    let n_contrib = vecs(&n_contrib);
+    let bg_dot: [f32x8; TILE_VECS] = std::array::from_fn(|k| {
+        f32x8::splat(bg[0]) * v[0][k] + f32x8::splat(bg[1]) * v[1][k] + f32x8::splat(bg[2]) * v[2][k]
+    });
     let mut t = final_t;
-    let mut acc = [[0.0f32; TILE_PIXELS]; 5];
-    let mut last_c = [[0.0f32; TILE_PIXELS]; 5];
-    let mut last_alpha = [0.0f32; TILE_PIXELS];
+    let mut acc = [[f32x8::ZERO; TILE_VECS]; 5];
+    let mut last_c = [[f32x8::ZERO; TILE_VECS]; 5];
+    let mut last_alpha = [f32x8::ZERO; TILE_VECS];
+    let alpha_max = f32x8::splat(ALPHA_MAX);
+    let half = f32x8::splat(0.5);
 
-    let max_n = n_contrib.iter().copied().max().unwrap_or(0) as usize;
+    let max_n = row_max.iter().copied().max().unwrap_or(0) as usize;
     for j in (0..max_n).rev() {
         let s: &Splat = &state.splats[ids[j] as usize];
         let (r0, r1) = splat_rows(s, ty);
         let [mx, my] = s.mean2d;
-        let [ca, cb, cc] = s.conic;
-        let c = [s.color[0], s.color[1], s.color[2], s.depth, 1.0];
-        let entry = j as u32;
-        let mut sum = [0.0f32; 10];
-        for p in r0 * TS..r1 * TS {
-            let (dx, dy) = (px[p] - mx, py[p] - my);
-            let (g, alpha, counts) = splat_alpha(s, dx, dy);
-            let ok = counts & (entry < n_contrib[p]);
-            let one_minus = 1.0 - alpha;
-            let t_here = t[p] / one_minus;
-            let w = alpha * t_here;
-            let la = last_alpha[p];
-            let mut dl_dalpha = 0.0;
-            let mut acc_new = [0.0f32; 5];
-            for ch in 0..5 {
-                acc_new[ch] = la * last_c[ch][p] + (1.0 - la) * acc[ch][p];
-                dl_dalpha += (c[ch] - acc_new[ch]) * v[ch][p];
+        let [ca, cb, cc] = s.conic.map(f32x8::splat);
+        let opacity = f32x8::splat(s.opacity);
+        let c = [s.color[0], s.color[1], s.color[2], s.depth, 1.0].map(f32x8::splat);
+        let entry = f32x8::splat(j as f32);
+        // Lane-wise partial sums, reduced in a fixed order at the end.
+        let mut sum = [f32x8::ZERO; 10];
+        for r in r0..r1 {
+            if j as u32 >= row_max[r] {
+                continue;
             }
-            dl_dalpha = dl_dalpha * t_here - final_t[p] / one_minus * bg_dot[p];
-            // The clamp at 0.99 has zero derivative where it is active.
-            let dl_dalpha = if s.opacity * g > ALPHA_MAX { 0.0 } else { dl_dalpha };
-            let m = if ok { 1.0f32 } else { 0.0 };
-            let dl_dg = m * s.opacity * dl_dalpha;
-            let (gdx, gdy) = (g * dx, g * dy);
-            let dg_ddx = -gdx * ca - gdy * cb;
-            let dg_ddy = -gdy * cc - gdx * cb;
-            sum[0] -= dl_dg * dg_ddx;
-            sum[1] -= dl_dg * dg_ddy;
-            sum[2] += -0.5 * gdx * dx * dl_dg;
-            sum[3] += -gdx * dy * dl_dg;
-            sum[4] += -0.5 * gdy * dy * dl_dg;
-            sum[5] += m * g * dl_dalpha;
-            let mw = m * w;
-            sum[6] += mw * v[0][p];
-            sum[7] += mw * v[1][p];
-            sum[8] += mw * v[2][p];
-            sum[9] += mw * v[3][p];
-            if ok {
-                t[p] = t_here;
+            let dy = f32x8::splat((ty * TILE) as f32 + r as f32 + 0.5 - my);
+            for (h, x) in xs.iter().enumerate() {
+                let k = r * ROW_VECS + h;
+                let dx = *x - f32x8::splat(mx);
+                let (g, raw, alpha, counts) = splat_alpha_x8(s, dx, dy);
+                let ok = counts & entry.simd_lt(n_contrib[k]);
+                let one_minus = f32x8::ONE - alpha;
+                let t_here = t[k] / one_minus;
+                let w = alpha * t_here;
+                let la = last_alpha[k];
+                let mut dl_dalpha = f32x8::ZERO;
+                let mut acc_new = [f32x8::ZERO; 5];
                 for ch in 0..5 {
-                    acc[ch][p] = acc_new[ch];
-                    last_c[ch][p] = c[ch];
+                    acc_new[ch] = la * last_c[ch][k] + (f32x8::ONE - la) * acc[ch][k];
+                    dl_dalpha += (c[ch] - acc_new[ch]) * v[ch][k];
                 }
-                last_alpha[p] = alpha;
+                dl_dalpha = dl_dalpha * t_here - final_t[k] / one_minus * bg_dot[k];
+                // The clamp at 0.99 has zero derivative where it is active; masked lanes become exact zeros.
+                let dl_dalpha = dl_dalpha & (ok & raw.simd_le(alpha_max));
+                let dl_dg = opacity * dl_dalpha;
+                let (gdx, gdy) = (g * dx, g * dy);
+                let dg_ddx = -(gdx * ca) - gdy * cb;
+                let dg_ddy = -(gdy * cc) - gdx * cb;
+                sum[0] -= dl_dg * dg_ddx;
+                sum[1] -= dl_dg * dg_ddy;
+                sum[2] -= half * gdx * dx * dl_dg;
+                sum[3] -= gdx * dy * dl_dg;
+                sum[4] -= half * gdy * dy * dl_dg;
+                sum[5] += g * dl_dalpha;
+                let mw = w & ok;
+                for ch in 0..4 {
+                    sum[6 + ch] += mw * v[ch][k];
+                }
+                t[k] = ok.select(t_here, t[k]);
+                for ch in 0..5 {
+                    acc[ch][k] = ok.select(acc_new[ch], acc[ch][k]);
+                    last_c[ch][k] = ok.select(c[ch], last_c[ch][k]);
+                }
+                last_alpha[k] = ok.select(alpha, la);
             }
         }
-        out[j] = sum;
+        out[j] = sum.map(|lanes| lanes.reduce_add());
     }
 }
 
