@@ -13,3 +13,7 @@ class InputError(LogsError, ValueError):
 
 class DatasetError(InputError):
     """A dataset on disk is missing a part or has a part that cannot be read."""
+
+
+class MapFormatError(InputError):
+    """A map file (e.g. a Gaussian PLY) is malformed or truncated."""

@@ -118,7 +118,7 @@ pub fn room_scene(seed: u64, count: usize, sh_degree: usize, camera: &Camera, ca
             spin.matrix() * rot,
         ));
         g.means.push([p.x as f32, p.y as f32, p.z as f32]);
-        let s = rng.uniform(-4.6, -3.5);
+        let s = rng.uniform(-4.3, -3.3);
         g.log_scales.push([s as f32, (s + rng.uniform(-0.3, 0.3)) as f32, -6.2]);
         g.quats.push([q.w as f32, q.i as f32, q.j as f32, q.k as f32]);
         g.raw_opacities.push(rng.uniform(0.5, 5.0) as f32);

@@ -1,0 +1,21 @@
+//! `logs._core`: the thin PyO3 layer over `logs-core`. numpy in and out (copied, validated), core errors
+//! mapped onto the exception classes of `logs.errors`, the GIL released around all numeric work.
+
+use pyo3::prelude::*;
+
+mod arrays;
+mod error;
+mod gaussians;
+mod render;
+
+#[pymodule]
+fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    m.add_class::<gaussians::PyGaussians>()?;
+    m.add_class::<render::PyCamera>()?;
+    m.add_class::<render::PyRenderResult>()?;
+    m.add_function(wrap_pyfunction!(render::render, m)?)?;
+    m.add_function(wrap_pyfunction!(render::num_threads, m)?)?;
+    m.add_function(wrap_pyfunction!(gaussians::synthetic_room, m)?)?;
+    Ok(())
+}

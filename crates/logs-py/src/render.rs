@@ -1,0 +1,211 @@
+//! `Camera`, `render` and `RenderResult` (images plus the state its `backward` differentiates).
+
+use std::sync::Arc;
+
+use numpy::PyArrayDyn;
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+use crate::arrays::{array, finite_f32, to_numpy};
+use crate::error::{input_error, IntoPyResult};
+use crate::gaussians::PyGaussians;
+use logs_core::grad::{backward, backward_pose, ImageCotangents};
+use logs_core::render::{Images, RenderSettings, RenderState};
+use logs_core::{Camera, Gaussians, Pose};
+
+/// A pinhole camera: focal lengths and principal point in pixels, image size. Pixel centres at +0.5.
+#[pyclass(name = "Camera", module = "logs._core", frozen)]
+#[derive(Clone)]
+pub struct PyCamera {
+    pub inner: Camera,
+}
+
+#[pymethods]
+impl PyCamera {
+    #[new]
+    fn new(py: Python<'_>, fx: f64, fy: f64, cx: f64, cy: f64, width: u32, height: u32) -> PyResult<Self> {
+        Ok(Self { inner: Camera::new(fx, fy, cx, cy, width, height).py_err(py)? })
+    }
+
+    /// The camera of the image resized by `factor` (0.5 = half size).
+    fn scaled(&self, py: Python<'_>, factor: f64) -> PyResult<Self> {
+        Ok(Self { inner: self.inner.scaled(factor).py_err(py)? })
+    }
+
+    #[getter]
+    fn fx(&self) -> f64 {
+        self.inner.fx
+    }
+    #[getter]
+    fn fy(&self) -> f64 {
+        self.inner.fy
+    }
+    #[getter]
+    fn cx(&self) -> f64 {
+        self.inner.cx
+    }
+    #[getter]
+    fn cy(&self) -> f64 {
+        self.inner.cy
+    }
+    #[getter]
+    fn width(&self) -> u32 {
+        self.inner.width
+    }
+    #[getter]
+    fn height(&self) -> u32 {
+        self.inner.height
+    }
+
+    fn __repr__(&self) -> String {
+        let c = &self.inner;
+        format!("Camera(fx={}, fy={}, cx={}, cy={}, width={}, height={})", c.fx, c.fy, c.cx, c.cy, c.width, c.height)
+    }
+}
+
+/// A `cam_from_world` pose from a [4,4] or [3,4] float64 array (rotation must be orthonormal).
+pub fn pose_from_numpy(obj: &Bound<'_, PyAny>) -> PyResult<Pose> {
+    let py = obj.py();
+    let (data, shape) = array::<f64>(obj, "cam_from_world", "float64", &[None, Some(4)])?;
+    if shape[0] != 3 && shape[0] != 4 {
+        return Err(input_error(py, format!("cam_from_world must have shape [4, 4] or [3, 4], got {shape:?}")));
+    }
+    let rows: Vec<[f64; 4]> = data.chunks_exact(4).map(|r| [r[0], r[1], r[2], r[3]]).collect();
+    Pose::from_rows(&rows).map_err(|e| input_error(py, format!("cam_from_world: {e}")))
+}
+
+/// The images of one render and what its backward pass needs.
+#[pyclass(name = "RenderResult", module = "logs._core", frozen)]
+pub struct PyRenderResult {
+    gaussians: Arc<Gaussians>,
+    images: Images,
+    state: RenderState,
+}
+
+fn optional_image(obj: Option<&Bound<'_, PyAny>>, name: &str, h: usize, w: usize) -> PyResult<Option<Vec<f32>>> {
+    obj.filter(|o| !o.is_none()).map(|o| finite_f32(o, name, &[Some(h), Some(w)]).map(|(d, _)| d)).transpose()
+}
+
+impl PyRenderResult {
+    fn cotangents(
+        &self,
+        v_color: &Bound<'_, PyAny>,
+        v_depth: Option<&Bound<'_, PyAny>>,
+        v_occupancy: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<(Vec<f32>, Option<Vec<f32>>, Option<Vec<f32>>)> {
+        let (h, w) = (self.state.camera.height as usize, self.state.camera.width as usize);
+        let (v_color, _) = finite_f32(v_color, "v_color", &[Some(h), Some(w), Some(3)])?;
+        Ok((v_color, optional_image(v_depth, "v_depth", h, w)?, optional_image(v_occupancy, "v_occupancy", h, w)?))
+    }
+}
+
+#[pymethods]
+impl PyRenderResult {
+    /// [H, W, 3] float32 colour (with the background added by the final transmittance).
+    #[getter]
+    fn color<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+        let c = &self.state.camera;
+        to_numpy(py, self.images.color.clone(), &[c.height as usize, c.width as usize, 3])
+    }
+
+    /// [H, W] float32 Σ z·α·T (not normalised by the occupancy).
+    #[getter]
+    fn depth<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+        let c = &self.state.camera;
+        to_numpy(py, self.images.depth.clone(), &[c.height as usize, c.width as usize])
+    }
+
+    /// [H, W] float32 1 − T_final.
+    #[getter]
+    fn occupancy<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+        let c = &self.state.camera;
+        to_numpy(py, self.images.occupancy.clone(), &[c.height as usize, c.width as usize])
+    }
+
+    /// Number of (tile, Gaussian) pairs composited: a measure of the render's cost.
+    #[getter]
+    fn num_intersections(&self) -> usize {
+        self.state.bins.ids.len()
+    }
+
+    /// Gradients of `Σ v_color·color + Σ v_depth·depth + Σ v_occupancy·occupancy`: a dict with
+    /// `v_means` [N,3], `v_log_scales` [N,3], `v_quats` [N,4], `v_raw_opacities` [N], `v_sh` [N,K,3] (float32)
+    /// and `v_pose` [6] (float64, tangent [ρ; φ] of `cam_from_world ← Exp(δ)·cam_from_world`).
+    #[pyo3(signature = (v_color, v_depth=None, v_occupancy=None))]
+    fn backward<'py>(
+        &self,
+        py: Python<'py>,
+        v_color: &Bound<'py, PyAny>,
+        v_depth: Option<&Bound<'py, PyAny>>,
+        v_occupancy: Option<&Bound<'py, PyAny>>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let (vc, vd, vo) = self.cotangents(v_color, v_depth, v_occupancy)?;
+        let (grads, v_pose) = py
+            .detach(|| {
+                let cot = ImageCotangents { v_color: &vc, v_depth: vd.as_deref(), v_occupancy: vo.as_deref() };
+                backward(&self.gaussians, &self.state, &cot)
+            })
+            .py_err(py)?;
+        let n = self.gaussians.len();
+        let out = PyDict::new(py);
+        out.set_item("v_means", to_numpy(py, grads.v_means.as_flattened().to_vec(), &[n, 3])?)?;
+        out.set_item("v_log_scales", to_numpy(py, grads.v_log_scales.as_flattened().to_vec(), &[n, 3])?)?;
+        out.set_item("v_quats", to_numpy(py, grads.v_quats.as_flattened().to_vec(), &[n, 4])?)?;
+        out.set_item("v_raw_opacities", to_numpy(py, grads.v_raw_opacities, &[n])?)?;
+        out.set_item("v_sh", to_numpy(py, grads.v_sh, &[n, self.gaussians.num_sh_coeffs(), 3])?)?;
+        out.set_item("v_pose", to_numpy(py, v_pose.to_vec(), &[6])?)?;
+        Ok(out)
+    }
+
+    /// The pose gradient [6] (float64, [ρ; φ]) alone, skipping every per-Gaussian parameter gradient.
+    #[pyo3(signature = (v_color, v_depth=None, v_occupancy=None))]
+    fn backward_pose<'py>(
+        &self,
+        py: Python<'py>,
+        v_color: &Bound<'py, PyAny>,
+        v_depth: Option<&Bound<'py, PyAny>>,
+        v_occupancy: Option<&Bound<'py, PyAny>>,
+    ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+        let (vc, vd, vo) = self.cotangents(v_color, v_depth, v_occupancy)?;
+        let v_pose = py
+            .detach(|| {
+                let cot = ImageCotangents { v_color: &vc, v_depth: vd.as_deref(), v_occupancy: vo.as_deref() };
+                backward_pose(&self.gaussians, &self.state, &cot)
+            })
+            .py_err(py)?;
+        to_numpy(py, v_pose.to_vec(), &[6])
+    }
+}
+
+/// Render `gaussians` seen by `camera` at `cam_from_world` [4,4] (float64, world → camera, OpenCV axes).
+#[pyfunction]
+#[pyo3(signature = (gaussians, camera, cam_from_world, background=None, near=0.01, far=1e10))]
+pub fn render(
+    py: Python<'_>,
+    gaussians: &PyGaussians,
+    camera: &PyCamera,
+    cam_from_world: &Bound<'_, PyAny>,
+    background: Option<[f32; 3]>,
+    near: f32,
+    far: f32,
+) -> PyResult<PyRenderResult> {
+    let pose = pose_from_numpy(cam_from_world)?;
+    let background = background.unwrap_or([0.0; 3]);
+    if !background.iter().all(|b| b.is_finite()) || !(near.is_finite() && near > 0.0 && far > near) {
+        return Err(input_error(
+            py,
+            format!("need finite background and 0 < near < far, got {background:?}, {near}, {far}"),
+        ));
+    }
+    let settings = RenderSettings { background, near, far };
+    let g = gaussians.inner.clone();
+    let cam = camera.inner;
+    let (images, state) = py.detach(|| logs_core::render::render(&g, &cam, &pose, &settings));
+    Ok(PyRenderResult { gaussians: g, images, state })
+}
+
+/// Number of threads the core uses (rayon's global pool; set RAYON_NUM_THREADS before import to change it).
+#[pyfunction]
+pub fn num_threads() -> usize {
+    rayon::current_num_threads()
+}
