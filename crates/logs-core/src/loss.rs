@@ -194,7 +194,7 @@ impl<T: Real> Sink<'_, T> {
 
 /// Lanes of a register block: the kernels work on `BLOCK` consecutive values of a row at once (the
 /// compiler keeps the accumulators in vector registers), with a shorter tail.
-const BLOCK: usize = 8;
+const BLOCK: usize = 16;
 
 #[inline(always)]
 fn put<T: Real>(slot: &mut T, g: T, scale: T, add: bool) {

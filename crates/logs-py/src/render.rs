@@ -86,13 +86,16 @@ fn optional_image(obj: Option<&Bound<'_, PyAny>>, name: &str, h: usize, w: usize
     obj.filter(|o| !o.is_none()).map(|o| finite_f32(o, name, &[Some(h), Some(w)]).map(|(d, _)| d)).transpose()
 }
 
+/// Owned cotangent images: colour, optional depth, optional occupancy.
+type Cotangents = (Vec<f32>, Option<Vec<f32>>, Option<Vec<f32>>);
+
 impl PyRenderResult {
     fn cotangents(
         &self,
         v_color: &Bound<'_, PyAny>,
         v_depth: Option<&Bound<'_, PyAny>>,
         v_occupancy: Option<&Bound<'_, PyAny>>,
-    ) -> PyResult<(Vec<f32>, Option<Vec<f32>>, Option<Vec<f32>>)> {
+    ) -> PyResult<Cotangents> {
         let (h, w) = (self.state.camera.height as usize, self.state.camera.width as usize);
         let (v_color, _) = finite_f32(v_color, "v_color", &[Some(h), Some(w), Some(3)])?;
         Ok((v_color, optional_image(v_depth, "v_depth", h, w)?, optional_image(v_occupancy, "v_occupancy", h, w)?))
@@ -191,7 +194,7 @@ pub fn render(
 ) -> PyResult<PyRenderResult> {
     let pose = pose_from_numpy(cam_from_world)?;
     let background = background.unwrap_or([0.0; 3]);
-    if !background.iter().all(|b| b.is_finite()) || !(near.is_finite() && near > 0.0 && far > near) {
+    if !(background.iter().all(|b| b.is_finite()) && near.is_finite() && near > 0.0 && far > near) {
         return Err(input_error(
             py,
             format!("need finite background and 0 < near < far, got {background:?}, {near}, {far}"),
