@@ -36,8 +36,10 @@
 //! With `d = ∂L/∂S` per pixel the gradient is `Gᵀ∗(d·∂S/∂μx) + 2x·Gᵀ∗(d·∂S/∂Sxx) + y·Gᵀ∗(d·∂S/∂Sxy)`, and
 //! `Gᵀ = G` because the kernel is symmetric and the padding is zero. The forward pass is five separable
 //! 11-tap blurs (horizontal pass over the products, vertical pass fused with the per-pixel formulas), the
-//! backward three more; every kernel works on 8-lane register blocks. Measured on a 640×480×3 f32 image
-//! (x86-64 baseline SSE2, no FMA): forward 12 ms, forward + backward 24 ms on one core, 12 ms on two.
+//! backward three more; every kernel works on 16-lane register blocks (enough independent accumulators to
+//! hide the add latency with SSE2 and AVX2 alike). Measured on a 640×480×3 f32 image, this 2-core Xeon:
+//! forward ≈ 10–14 ms, forward + backward ≈ 19–25 ms on one core, ≈ 10–12 ms on two. No FMA contraction
+//! happens (Rust does not fuse `a·b + c`), so results are the same with and without `target-cpu=native`.
 
 use std::ops::{Add, AddAssign, Div, Mul, Neg, Sub};
 
@@ -193,7 +195,8 @@ impl<T: Real> Sink<'_, T> {
 }
 
 /// Lanes of a register block: the kernels work on `BLOCK` consecutive values of a row at once (the
-/// compiler keeps the accumulators in vector registers), with a shorter tail.
+/// compiler keeps the accumulators in vector registers), with a shorter tail. 16 f32 = two AVX or four SSE
+/// registers per accumulated map.
 const BLOCK: usize = 16;
 
 #[inline(always)]
