@@ -9,6 +9,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+
 from logs.coarse import CoarseConfig, CoarseLocalizer
 from logs.datasets.base import Frame, Intrinsics
 from logs.errors import InputError

@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 import pycolmap
 import pytest
+
 from logs.datasets import FORMATS, Intrinsics, load_dataset, read_points3d_xyz
 from logs.datasets.images import load_rgb
 from logs.errors import DatasetError, InputError

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from logs.datasets import load_dataset, read_points3d_xyz, select_split
 from logs.datasets.images import load_frame
 

@@ -7,6 +7,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+
 from logs.datasets import Dataset, Frame, Intrinsics, select_split
 from logs.datasets.images import load_depth, load_frame, load_rgb, strip_image_suffix
 from logs.errors import InputError

@@ -10,10 +10,11 @@ import warnings
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
+
 from logs import evaluate as ev
 from logs import poses
 from logs.errors import InputError
-from scipy.spatial.transform import Rotation
 
 
 def pose_with_center(rotmat: np.ndarray, center) -> np.ndarray:

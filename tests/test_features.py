@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 import pycolmap
 import pytest
+
 from logs.errors import InputError
 from logs.features import Features, extract_sift, load_features, match_mutual_nn, save_features
 

@@ -6,12 +6,13 @@ import math
 
 import numpy as np
 import pytest
+from scipy import stats
+from scipy.spatial.transform import Rotation
+
 from logs import perturb as pt
 from logs import poses
 from logs.errors import InputError
 from logs.evaluate import pose_errors
-from scipy import stats
-from scipy.spatial.transform import Rotation
 
 
 def motion_of(deltas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

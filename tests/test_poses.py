@@ -7,10 +7,11 @@ import os
 
 import numpy as np
 import pytest
-from logs import poses
-from logs.errors import InputError
 from scipy.linalg import expm
 from scipy.spatial.transform import Rotation
+
+from logs import poses
+from logs.errors import InputError
 
 
 def random_rotations(n: int, seed: int = 0) -> np.ndarray:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from logs.errors import InputError
 from logs.features import Features, save_features
 from logs.retrieval import RetrievalConfig, RetrievalIndex, build_retrieval_index, train_vocabulary, vlad

@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 import pycolmap
 import pytest
+
 from logs.datasets.base import Frame, Intrinsics
 from logs.errors import InputError
 from logs.features import FEATURES_FILE, load_features

@@ -175,3 +175,34 @@ fn backward_is_identical_for_any_thread_count() {
         assert!(run(threads) == one, "{threads} threads changed the gradients");
     }
 }
+
+#[test]
+fn pose_gradient_matches_finite_differences_on_thin_room_gaussians() {
+    // Flat Gaussians (2 mm across, 1–4 cm along the wall) seen at grazing angles near the room's corners.
+    let camera = Camera::new(40.0, 40.0, 20.0, 15.0, 40, 30).unwrap();
+    let pose = random_pose(2).perturbed(&Vector6::zeros());
+    let pose = logs_core::se3::Pose { translation: pose.translation * 0.1, ..pose };
+    let gaussians = logs_core::synthetic::room_scene(8, 300, 2, &camera, &pose);
+    let n = camera.num_pixels();
+    let problem = Problem {
+        settings: RenderSettings::default(),
+        v_color: random_cotangent(8, 3 * n),
+        v_depth: random_cotangent(9, n),
+        v_occupancy: random_cotangent(10, n),
+    };
+    let (_, state) = render(&gaussians, &camera, &pose, &problem.settings);
+    let cot = ImageCotangents {
+        v_color: &problem.v_color,
+        v_depth: Some(&problem.v_depth),
+        v_occupancy: Some(&problem.v_occupancy),
+    };
+    let v_pose = backward_pose(&gaussians, &state, &cot).unwrap();
+    let g64 = gaussians.to_f64();
+    let fd_pose: Vec<Option<f64>> = (0..6)
+        .map(|k| {
+            let step = |h: f64| Vector6::from_fn(|r, _| if r == k { h } else { 0.0 });
+            problem.central_difference(|h| render_reference(&g64, &camera, &pose.perturbed(&step(h)), &problem.settings), 1e-6)
+        })
+        .collect();
+    check("room v_pose", &v_pose.map(|v| v as f32), &fd_pose);
+}

@@ -47,7 +47,9 @@ class Frame:
     name: str
     image_path: Path
     intrinsics: Intrinsics
-    cam_from_world: np.ndarray  # [4, 4] float64, OpenCV axes; None-free: readers without poses do not build Frames
+    cam_from_world: (
+        np.ndarray
+    )  # [4, 4] float64, OpenCV axes; None-free: readers without poses do not build Frames
     depth_path: Path | None = None
     depth_scale: float = 1000.0  # stored depth value per metre (7-Scenes: millimetres)
 

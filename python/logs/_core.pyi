@@ -1,0 +1,89 @@
+"""Type stubs of the Rust extension `logs._core` (see crates/logs-py)."""
+
+from os import PathLike
+
+import numpy as np
+import numpy.typing as npt
+
+__version__: str
+
+class Gaussians:
+    """A Gaussian map: means [N,3], log_scales [N,3], quats [N,4] wxyz, raw_opacities [N], sh [N,K,3]."""
+
+    def __init__(
+        self,
+        means: npt.ArrayLike,
+        log_scales: npt.ArrayLike,
+        quats: npt.ArrayLike,
+        raw_opacities: npt.ArrayLike,
+        sh: npt.ArrayLike,
+    ) -> None: ...
+    @staticmethod
+    def load(path: str | PathLike[str]) -> Gaussians: ...
+    def save(self, path: str | PathLike[str]) -> None: ...
+    def __len__(self) -> int: ...
+    @property
+    def sh_degree(self) -> int: ...
+    @property
+    def means(self) -> npt.NDArray[np.float32]: ...
+    @property
+    def log_scales(self) -> npt.NDArray[np.float32]: ...
+    @property
+    def quats(self) -> npt.NDArray[np.float32]: ...
+    @property
+    def raw_opacities(self) -> npt.NDArray[np.float32]: ...
+    @property
+    def sh(self) -> npt.NDArray[np.float32]: ...
+
+class Camera:
+    """Pinhole intrinsics in pixels (pixel centres at +0.5) and the image size."""
+
+    def __init__(self, fx: float, fy: float, cx: float, cy: float, width: int, height: int) -> None: ...
+    def scaled(self, factor: float) -> Camera: ...
+    @property
+    def fx(self) -> float: ...
+    @property
+    def fy(self) -> float: ...
+    @property
+    def cx(self) -> float: ...
+    @property
+    def cy(self) -> float: ...
+    @property
+    def width(self) -> int: ...
+    @property
+    def height(self) -> int: ...
+
+class RenderResult:
+    @property
+    def color(self) -> npt.NDArray[np.float32]: ...
+    @property
+    def depth(self) -> npt.NDArray[np.float32]: ...
+    @property
+    def occupancy(self) -> npt.NDArray[np.float32]: ...
+    @property
+    def num_intersections(self) -> int: ...
+    def backward(
+        self,
+        v_color: npt.ArrayLike,
+        v_depth: npt.ArrayLike | None = None,
+        v_occupancy: npt.ArrayLike | None = None,
+    ) -> dict[str, npt.NDArray[np.float32] | npt.NDArray[np.float64]]: ...
+    def backward_pose(
+        self,
+        v_color: npt.ArrayLike,
+        v_depth: npt.ArrayLike | None = None,
+        v_occupancy: npt.ArrayLike | None = None,
+    ) -> npt.NDArray[np.float64]: ...
+
+def render(
+    gaussians: Gaussians,
+    camera: Camera,
+    cam_from_world: npt.ArrayLike,
+    background: tuple[float, float, float] | None = None,
+    near: float = 0.01,
+    far: float = 1e10,
+) -> RenderResult: ...
+def num_threads() -> int: ...
+def synthetic_room(
+    count: int, sh_degree: int, camera: Camera, cam_from_world: npt.ArrayLike, seed: int = 0
+) -> Gaussians: ...
