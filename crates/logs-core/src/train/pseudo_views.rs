@@ -10,7 +10,9 @@
 //!   programming over subsets, O(2ᴺ·N²)); above, a heuristic: nearest-neighbour paths from every start (from
 //!   [`MAX_STARTS`] evenly spaced starts when N is larger than that) and the input order, each improved by
 //!   2-opt (segment reversal) and or-opt (moving a run of 1–3 poses, either way round, anywhere, ends
-//!   included) until no move shortens it by more than 1e-12 of its length; the shortest wins. The result is
+//!   included) until no move shortens it by more than 1e-12 of its length (above [`IMPROVE_ALL_MAX`] poses
+//!   only the [`IMPROVE_BEST`] shortest greedy paths and the input order are improved); the shortest wins.
+//!   A one-off cost, measured: N = 35 in ≈ 6 ms, 100 in ≈ 80 ms, 200 in ≈ 0.5 s, 1000 in ≈ 2 s. The result is
 //!   never longer than the input order. Deterministic: fixed scan orders, ties to the first found. The
 //!   orientation is normalised so that the path starts at the smaller of its two end indices.
 //! - Interpolation ([`interpolate_pose`]): between poses `a` and `b` at `α ∈ [0, 1]` the camera CENTRE is
@@ -32,8 +34,12 @@ use crate::{input_error, Result};
 /// Up to this many poses the order is exactly optimal.
 pub const EXACT_MAX: usize = 12;
 /// Above this many poses, the heuristic starts nearest-neighbour paths from this many evenly spaced poses
-/// (and improves only the 8 shortest of them and the input order), which bounds its cost for large N.
+/// only.
 pub const MAX_STARTS: usize = 200;
+/// Up to this many poses every nearest-neighbour path is improved by local search; above, only the
+/// [`IMPROVE_BEST`] shortest (and the input order), which bounds the cost for large N.
+pub const IMPROVE_ALL_MAX: usize = 200;
+pub const IMPROVE_BEST: usize = 8;
 
 /// A visiting order of the poses and its length.
 #[derive(Clone, Debug, PartialEq)]
@@ -293,10 +299,10 @@ fn heuristic(dist: &Distances) -> Vec<usize> {
     let starts: Vec<usize> =
         if n <= MAX_STARTS { (0..n).collect() } else { (0..MAX_STARTS).map(|s| s * n / MAX_STARTS).collect() };
     let mut candidates: Vec<Vec<usize>> = starts.iter().map(|&s| nearest_neighbour(dist, s)).collect();
-    if n > MAX_STARTS {
-        // Keep the 8 shortest greedy paths (stable: ties keep the start order).
+    if n > IMPROVE_ALL_MAX {
+        // Keep the shortest greedy paths (stable sort: ties keep the start order).
         candidates.sort_by(|a, b| dist.length(a).total_cmp(&dist.length(b)));
-        candidates.truncate(8);
+        candidates.truncate(IMPROVE_BEST);
     }
     candidates.push((0..n).collect());
     let mut best: Option<(f64, Vec<usize>)> = None;
