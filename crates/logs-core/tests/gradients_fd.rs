@@ -201,7 +201,10 @@ fn pose_gradient_matches_finite_differences_on_thin_room_gaussians() {
     let fd_pose: Vec<Option<f64>> = (0..6)
         .map(|k| {
             let step = |h: f64| Vector6::from_fn(|r, _| if r == k { h } else { 0.0 });
-            problem.central_difference(|h| render_reference(&g64, &camera, &pose.perturbed(&step(h)), &problem.settings), 1e-6)
+            problem.central_difference(
+                |h| render_reference(&g64, &camera, &pose.perturbed(&step(h)), &problem.settings),
+                1e-6,
+            )
         })
         .collect();
     check("room v_pose", &v_pose.map(|v| v as f32), &fd_pose);

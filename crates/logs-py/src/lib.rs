@@ -7,6 +7,7 @@ mod arrays;
 mod error;
 mod gaussians;
 mod render;
+mod train;
 
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
@@ -17,5 +18,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(render::render, m)?)?;
     m.add_function(wrap_pyfunction!(render::num_threads, m)?)?;
     m.add_function(wrap_pyfunction!(gaussians::synthetic_room, m)?)?;
+    train::register(m)?;
     Ok(())
 }

@@ -200,7 +200,7 @@ pub fn render(
             format!("need finite background and 0 < near < far, got {background:?}, {near}, {far}"),
         ));
     }
-    let settings = RenderSettings { background, near, far };
+    let settings = RenderSettings { background, near, far, ..Default::default() };
     let g = gaussians.inner.clone();
     let cam = camera.inner;
     let (images, state) = py.detach(|| logs_core::render::render(&g, &cam, &pose, &settings));

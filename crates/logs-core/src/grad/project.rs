@@ -100,8 +100,8 @@ fn gaussian_backward(
 
     // Colour → SH coefficients and view direction (zero where the clamp at 0 is active).
     let v_c = [0, 1, 2].map(|ch| if it.color_unclamped[ch] > 0.0 { v_col[ch] } else { 0.0 });
-    let degree = gaussians.sh_degree;
-    let k_coeffs = gaussians.num_sh_coeffs();
+    let degree = state.settings.sh_degree(gaussians.sh_degree);
+    let k_coeffs = crate::gaussians::num_sh_coeffs(degree);
     let mut v_offset = Vector3::zeros();
     if v_c != [0.0; 3] {
         let coeffs = gaussians.sh_of(i);

@@ -31,11 +31,20 @@ pub struct RenderSettings {
     /// Gaussians whose camera-space depth is below `near` or above `far` are culled.
     pub near: f32,
     pub far: f32,
+    /// Highest SH degree evaluated (training raises it step by step; coefficients above stay unused).
+    pub sh_degree_limit: usize,
 }
 
 impl Default for RenderSettings {
     fn default() -> Self {
-        Self { background: [0.0; 3], near: 0.01, far: 1e10 }
+        Self { background: [0.0; 3], near: 0.01, far: 1e10, sh_degree_limit: 3 }
+    }
+}
+
+impl RenderSettings {
+    /// The SH degree actually evaluated for a map of `degree`.
+    pub fn sh_degree(&self, degree: usize) -> usize {
+        degree.min(self.sh_degree_limit)
     }
 }
 
@@ -223,12 +232,12 @@ pub fn intermediates<T: RealField + Copy>(
     } else {
         [T::zero(), T::zero(), T::one()]
     };
-    let degree = gaussians.sh_degree;
+    let degree = settings.sh_degree(gaussians.sh_degree);
     let mut basis = [T::zero(); 16];
     sh::basis(degree, dir, &mut basis);
     let coeffs = gaussians.sh_of(i);
     let mut color_unclamped = [cv::<T>(0.5); 3];
-    for (k, b) in basis.iter().enumerate().take(gaussians.num_sh_coeffs()) {
+    for (k, b) in basis.iter().enumerate().take(crate::gaussians::num_sh_coeffs(degree)) {
         for (ch, out) in color_unclamped.iter_mut().enumerate() {
             *out += *b * coeffs[3 * k + ch];
         }
