@@ -1,0 +1,390 @@
+"""`logs map`: posed images of a dataset → a Gaussian-splatting map directory ready for localization.
+
+Stages (each one a function, the CLI runs them in order):
+1. dataset + split (`logs.datasets`): mapping frames with `cam_from_world`, the rest are queries;
+2. sparse SfM with the known poses (`logs.sfm`, SIFT + triangulation) and the retrieval index;
+3. Gaussians initialised from the SfM points: colour of the point, isotropic scale from the mean squared
+   distance to the 3 nearest neighbours (3DGS), identity rotation, opacity 0.1;
+4. training in the Rust core (`logs._core.Trainer`) on the mapping images at `--downscale`, with sensor depth
+   (`--depth sensor`), a folder of depth priors (`--depth DIR`, one `<name>.npy` or 16-bit `<name>.png` in
+   millimetres per image) and pseudo views whose prior is the nearest mapping view's depth forward-warped
+   into them (few-shot, METHOD.md §1.4);
+5. quality (PSNR on the mapping views, and on the query views at their ground-truth poses) and `map.json`.
+
+The map is built in `MAP_DIR.partial/` and renamed to `MAP_DIR` when complete, so an interrupted run never
+leaves a map that looks finished; `--resume` continues from the last training checkpoint in the partial
+directory (Gaussians + iteration; Adam moments restart from zero).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+from tqdm import tqdm
+
+from logs import _core
+from logs.datasets import load_dataset, select_split
+from logs.datasets.base import Frame, Intrinsics
+from logs.datasets.images import load_depth, load_frame
+from logs.errors import InputError
+from logs.mapdir import GAUSSIANS, MapInfo, MappingView, write_json_atomic
+from logs.retrieval import build_retrieval_index
+from logs.sfm import SfmConfig, SparseModel, triangulate
+
+SH_C0 = 0.28209479177387814
+CHECKPOINT = "checkpoint"
+
+
+@dataclass
+class MapConfig:
+    """Mapping settings; the defaults suit a few-shot indoor map on a 2-core CPU."""
+
+    iterations: int = 3000
+    downscale: float = 2.0
+    depth: str = "sensor"  # "sensor", "none" or a directory of depth priors
+    sh_degree: int = 3
+    pseudo_views_per_pair: int = 4  # K interpolated views between consecutive mapping views (0 = off)
+    checkpoint_every: int = 500
+    depth_points: bool = False  # add back-projected sensor-depth points to the SfM initialisation
+    max_gaussians: int = 400_000  # density control stops growing the map here (memory and speed on a CPU)
+    seed: int = 0
+    train: dict = field(default_factory=dict)  # extra Trainer options (see logs._core.Trainer)
+
+    def trainer_options(self) -> dict:
+        it = self.iterations
+        # The 3DGS schedule is for 30k iterations: shorter runs keep its proportions but densify every 100
+        # iterations as it does (more often multiplies the Gaussians far beyond what the views support).
+        options = {
+            "iterations": it,
+            "densify_from": min(500, it // 6),
+            "densify_until": it // 2,
+            "densify_every": 100,
+            "opacity_reset_every": 3000 if it > 6000 else it + 1,
+            "sh_increase_every": max(1, min(1000, it // 6)),
+            "max_gaussians": self.max_gaussians,
+            "seed": self.seed,
+        }
+        options.update(self.train)
+        return options
+
+
+PRESETS: dict[str, MapConfig] = {
+    "fast": MapConfig(iterations=1000, downscale=4.0),
+    "default": MapConfig(),
+    "full": MapConfig(iterations=30000, downscale=1.0, checkpoint_every=2000),
+}
+
+
+def initial_gaussians(model: SparseModel, sh_degree: int) -> _core.Gaussians:
+    """One Gaussian per SfM point (3DGS initialisation)."""
+    points = model.points.astype(np.float64)
+    if len(points) < 4:
+        raise InputError(f"SfM produced {len(points)} points; at least 4 are needed to initialise a map")
+    dist, _ = cKDTree(points).query(points, k=4)
+    mean_sq = np.mean(dist[:, 1:] ** 2, axis=1)
+    log_scale = 0.5 * np.log(np.maximum(mean_sq, 1e-14))
+    n, k = len(points), (sh_degree + 1) ** 2
+    sh = np.zeros((n, k, 3), np.float32)
+    sh[:, 0, :] = (model.colors.astype(np.float32) / 255.0 - 0.5) / SH_C0
+    quats = np.zeros((n, 4), np.float32)
+    quats[:, 0] = 1.0
+    raw_opacity = np.full(n, np.log(0.1 / 0.9), np.float32)
+    return _core.Gaussians(points, np.repeat(log_scale[:, None], 3, axis=1), quats, raw_opacity, sh)
+
+
+def camera_of(intrinsics: Intrinsics) -> _core.Camera:
+    i = intrinsics
+    return _core.Camera(i.fx, i.fy, i.cx, i.cy, i.width, i.height)
+
+
+@dataclass
+class LoadedView:
+    frame: Frame
+    intrinsics: Intrinsics
+    color: np.ndarray  # [H, W, 3] float32
+    depth: np.ndarray | None  # [H, W] metres, 0 = invalid
+    prior: np.ndarray | None  # [H, W] depth prior (any scale), 0 = invalid
+
+
+def load_views(frames: list[Frame], config: MapConfig) -> list[LoadedView]:
+    views = []
+    prior_dir = None if config.depth in ("sensor", "none") else Path(config.depth)
+    if prior_dir is not None and not prior_dir.is_dir():
+        raise FileNotFoundError(f"{prior_dir}: depth-prior directory not found")
+    for frame in tqdm(frames, desc="load images", unit="img", leave=False):
+        color, depth, intrinsics = load_frame(frame, config.downscale)
+        if config.depth != "sensor":
+            depth = None
+        prior = _load_prior(prior_dir, frame, config.downscale, intrinsics) if prior_dir else None
+        views.append(LoadedView(frame, intrinsics, color, depth, prior))
+    return views
+
+
+def _load_prior(folder: Path, frame: Frame, downscale: float, intrinsics: Intrinsics) -> np.ndarray:
+    stem = frame.name.replace("/", "__")
+    for candidate in (folder / f"{stem}.npy", folder / f"{stem}.png"):
+        if candidate.is_file():
+            if candidate.suffix == ".npy":
+                prior = np.load(candidate).astype(np.float32)
+                if prior.ndim != 2:
+                    raise InputError(
+                        f"{candidate}: a depth prior must be a 2-D array, got shape {prior.shape}"
+                    )
+                import cv2
+
+                prior = cv2.resize(
+                    prior, (intrinsics.width, intrinsics.height), interpolation=cv2.INTER_NEAREST
+                )
+            else:
+                prior = load_depth(candidate, 1000.0, downscale)
+            if prior.shape != (intrinsics.height, intrinsics.width):
+                raise InputError(
+                    f"{candidate}: prior is {prior.shape[::-1]}, image is {intrinsics.width}x{intrinsics.height}"
+                )
+            return np.where(np.isfinite(prior), prior, 0.0).astype(np.float32)
+    raise FileNotFoundError(f"{folder}: no depth prior for {frame.name} (expected {stem}.npy or {stem}.png)")
+
+
+def warp_depth(
+    depth: np.ndarray,
+    src: Intrinsics,
+    src_from_world: np.ndarray,
+    dst: Intrinsics,
+    dst_from_world: np.ndarray,
+) -> np.ndarray:
+    """Forward-warp a depth map into another camera (z-buffered, 0 where nothing lands)."""
+    v, u = np.nonzero(depth > 0)
+    z = depth[v, u].astype(np.float64)
+    x = ((u + 0.5) - src.cx) / src.fx * z
+    y = ((v + 0.5) - src.cy) / src.fy * z
+    p_src = np.stack([x, y, z, np.ones_like(z)])
+    p_dst = dst_from_world @ np.linalg.inv(src_from_world) @ p_src
+    zd = p_dst[2]
+    front = zd > 1e-3
+    ud = np.floor(dst.fx * p_dst[0, front] / zd[front] + dst.cx).astype(np.int64)
+    vd = np.floor(dst.fy * p_dst[1, front] / zd[front] + dst.cy).astype(np.int64)
+    zd = zd[front]
+    inside = (ud >= 0) & (ud < dst.width) & (vd >= 0) & (vd < dst.height)
+    out = np.full(dst.height * dst.width, np.inf)
+    np.minimum.at(out, vd[inside] * dst.width + ud[inside], zd[inside])
+    out[~np.isfinite(out)] = 0.0
+    return out.reshape(dst.height, dst.width).astype(np.float32)
+
+
+def pseudo_targets(views: list[LoadedView], per_pair: int) -> list[dict]:
+    """Pseudo views along the shortest path through the mapping cameras, each with the depth of the nearer
+    real view (sensor depth or prior) warped into it; none when no view has depth."""
+    if per_pair <= 0 or len(views) < 2 or all(v.depth is None and v.prior is None for v in views):
+        return []
+    poses = [v.frame.cam_from_world for v in views]
+    targets = []
+    for pose, src, dst, alpha in _core.make_pseudo_views(poses, per_pair):
+        nearest = views[src] if alpha <= 0.5 else views[dst]
+        depth = nearest.depth if nearest.depth is not None else nearest.prior
+        if depth is None:
+            continue
+        pose = np.asarray(pose)
+        prior = warp_depth(depth, nearest.intrinsics, nearest.frame.cam_from_world, nearest.intrinsics, pose)
+        if np.count_nonzero(prior) > 0.2 * prior.size:
+            targets.append(
+                {"camera": camera_of(nearest.intrinsics), "cam_from_world": pose, "depth_prior": prior}
+            )
+    return targets
+
+
+def mean_psnr(gaussians: _core.Gaussians, views: list[LoadedView]) -> float:
+    values = [
+        _core.psnr(_core.render(gaussians, camera_of(v.intrinsics), v.frame.cam_from_world).color, v.color)
+        for v in views
+    ]
+    return float(np.mean(values)) if values else float("nan")
+
+
+def train(
+    gaussians: _core.Gaussians, views: list[LoadedView], config: MapConfig, workdir: Path, start: int = 0
+) -> tuple[_core.Gaussians, dict]:
+    """Run the trainer with a progress bar, checkpointing into `workdir/checkpoint`."""
+    train_views = [
+        {
+            "camera": camera_of(v.intrinsics),
+            "cam_from_world": v.frame.cam_from_world,
+            "color": v.color,
+            "depth": v.depth,
+            "depth_prior": v.prior,
+        }
+        for v in views
+    ]
+    pseudo = pseudo_targets(views, config.pseudo_views_per_pair)
+    options = config.trainer_options() | {"start_iteration": start}
+    trainer = _core.Trainer(gaussians, train_views, pseudo, options)
+    ckpt = workdir / CHECKPOINT
+    ckpt.mkdir(exist_ok=True)
+    started = time.perf_counter()
+    chunk = 25
+    with tqdm(total=trainer.iterations, initial=start, desc="train", unit="it") as bar:
+        while trainer.iteration < trainer.iterations:
+            reports = trainer.run(chunk)
+            if not reports:
+                break
+            last = reports[-1]
+            bar.update(len(reports))
+            bar.set_postfix(loss=f"{last['loss']:.4f}", gaussians=last["num_gaussians"])
+            if trainer.iteration % config.checkpoint_every < chunk or trainer.iteration == trainer.iterations:
+                trainer.gaussians.save(ckpt / GAUSSIANS)
+                write_json_atomic(ckpt / "state.json", {"iteration": trainer.iteration})
+    seconds = time.perf_counter() - started
+    done = trainer.iteration - start
+    stats = {
+        "iterations": trainer.iteration,
+        "seconds": seconds,
+        "iterations_per_second": done / seconds if seconds > 0 else 0.0,
+        "extent": trainer.extent,
+        "pseudo_views": len(pseudo),
+        "options": options,
+    }
+    return trainer.gaussians, stats
+
+
+def build_map(
+    dataset_path: Path,
+    fmt: str,
+    out: Path,
+    config: MapConfig,
+    *,
+    split: dict,
+    dataset_options: dict,
+    resume: bool = False,
+) -> MapInfo:
+    """The whole `logs map` pipeline; returns the written MapInfo."""
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    dataset = load_dataset(dataset_path, fmt, **dataset_options)
+    mapping, queries = select_split(dataset, **split)
+    if len(mapping) < 2:
+        raise InputError(f"{dataset_path}: {len(mapping)} mapping image(s); a map needs at least 2")
+    work = out.with_name(out.name + ".partial")
+    if work.exists() and not resume:
+        shutil.rmtree(work)
+    work.mkdir(parents=True, exist_ok=True)
+    timings["dataset"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    model = triangulate(mapping, work, SfmConfig(depth_points=config.depth_points))
+    build_retrieval_index(work)
+    timings["sfm"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    views = load_views(mapping, config)
+    start = 0
+    state = work / CHECKPOINT / "state.json"
+    if resume and state.is_file():
+        start = int(json.loads(state.read_text())["iteration"])
+        gaussians = _core.Gaussians.load(work / CHECKPOINT / GAUSSIANS)
+        print(f"resuming from iteration {start}")
+    else:
+        gaussians = initial_gaussians(model, config.sh_degree)
+    initial_psnr = mean_psnr(gaussians, views) if start == 0 else None
+    timings["load"] = time.perf_counter() - t0
+
+    gaussians, train_stats = train(gaussians, views, config, work, start)
+    timings["train"] = train_stats["seconds"]
+
+    t0 = time.perf_counter()
+    gaussians.save(work / GAUSSIANS)
+    quality = {"psnr_mapping": mean_psnr(gaussians, views), "psnr_mapping_initial": initial_psnr}
+    query_views = [f for f in queries if f.cam_from_world is not None]
+    if query_views:
+        quality["psnr_queries_at_gt"] = mean_psnr(
+            gaussians, load_views(query_views, MapConfig(downscale=config.downscale, depth="none"))
+        )
+    timings["quality"] = time.perf_counter() - t0
+
+    info = MapInfo(
+        dataset_path=str(Path(dataset_path).resolve()),
+        dataset_format=fmt,
+        dataset_options={k: v for k, v in dataset_options.items()},
+        mapping=[
+            MappingView(v.frame.name, v.frame.intrinsics, v.frame.cam_from_world.tolist()) for v in views
+        ],
+        query_names=[f.name for f in queries],
+        training={
+            "downscale": config.downscale,
+            "depth": config.depth,
+            "sh_degree": config.sh_degree,
+            **train_stats,
+        },
+        quality=quality,
+        timings=timings,
+        stats={
+            "num_gaussians": len(gaussians),
+            "num_sfm_points": model.num_points,
+            "num_mapping": len(mapping),
+        },
+    )
+    info.save(work)
+    shutil.rmtree(work / CHECKPOINT, ignore_errors=True)
+    if out.exists():
+        shutil.rmtree(out)
+    work.rename(out)
+    return info
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("path", type=Path, help="dataset root")
+    parser.add_argument("--format", required=True, help="7scenes|cambridge|llff|mipnerf360|colmap|nerfstudio")
+    parser.add_argument("--out", type=Path, required=True, help="map directory to write")
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument("--train-list", type=Path, help="file with one mapping image name per line")
+    group.add_argument("--train-every", type=int, help="map with every N-th image")
+    group.add_argument("--train-count", type=int, help="map with N evenly spaced images")
+    parser.add_argument("--preset", choices=sorted(PRESETS), default="default")
+    parser.add_argument("--iterations", type=int, help="training iterations (preset's default otherwise)")
+    parser.add_argument("--downscale", type=float, help="train on images downscaled by this factor (>= 1)")
+    parser.add_argument("--depth", help="sensor | none | DIR of depth priors (default: sensor)")
+    parser.add_argument("--pseudo-views", type=int, help="pseudo views between consecutive mapping views")
+    parser.add_argument("--depth-points", action="store_true", help="add sensor-depth points to the SfM init")
+    parser.add_argument("--fx", type=float, help="override focal length (7scenes: default 525)")
+    parser.add_argument(
+        "--resume", action="store_true", help="continue an interrupted run from its checkpoint"
+    )
+    parser.add_argument("--seed", type=int, default=0)
+
+
+def run(args: argparse.Namespace) -> int:
+    base = PRESETS[args.preset]
+    config = MapConfig(
+        iterations=args.iterations or base.iterations,
+        downscale=args.downscale or base.downscale,
+        depth=args.depth or base.depth,
+        pseudo_views_per_pair=base.pseudo_views_per_pair if args.pseudo_views is None else args.pseudo_views,
+        checkpoint_every=base.checkpoint_every,
+        depth_points=args.depth_points,
+        seed=args.seed,
+    )
+    if config.iterations < 1 or config.downscale < 1:
+        raise InputError("--iterations must be >= 1 and --downscale >= 1")
+    split = {"train_list": args.train_list, "train_every": args.train_every, "train_count": args.train_count}
+    split = {k: v for k, v in split.items() if v is not None}
+    options: dict = {}
+    if args.fx is not None:
+        if args.format != "7scenes":
+            raise InputError("--fx applies to the 7scenes format only")
+        options["intrinsics"] = (args.fx, args.fx, 320.0, 240.0)
+    info = build_map(
+        args.path, args.format, args.out, config, split=split, dataset_options=options, resume=args.resume
+    )
+    q = info.quality
+    print(
+        f"map written to {args.out}: {info.stats['num_gaussians']} Gaussians from {info.stats['num_sfm_points']} "
+        f"SfM points, {info.training['iterations']} iterations in {info.timings['train']:.0f} s "
+        f"({info.training['iterations_per_second']:.1f} it/s); PSNR mapping {q['psnr_mapping']:.2f} dB"
+        + (f", queries at GT {q['psnr_queries_at_gt']:.2f} dB" if "psnr_queries_at_gt" in q else "")
+    )
+    return 0

@@ -1,0 +1,101 @@
+"""`logs map` pieces and a small end-to-end map of the real redkitchen data."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from logs import _core
+from logs.datasets.base import Intrinsics
+from logs.mapdir import MapInfo
+from logs.mapping import MapConfig, build_map, initial_gaussians, warp_depth
+from logs.sfm import SparseModel
+
+DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
+REDKITCHEN = DATA / "7scenes-redkitchen"
+
+
+def test_initial_gaussians_follow_3dgs_initialisation():
+    rng = np.random.default_rng(0)
+    points = rng.uniform(-1, 1, (50, 3))
+    colors = rng.integers(0, 256, (50, 3)).astype(np.uint8)
+    model = SparseModel(["a"], points, colors, np.zeros(50), *(np.zeros(0, np.int64),) * 3)
+    g = initial_gaussians(model, sh_degree=2)
+    assert len(g) == 50 and g.sh.shape == (50, 9, 3)
+    np.testing.assert_allclose(1 / (1 + np.exp(-g.raw_opacities)), 0.1, rtol=1e-5)
+    np.testing.assert_allclose(0.28209479177387814 * g.sh[:, 0] + 0.5, colors / 255.0, atol=1e-6)
+    np.testing.assert_array_equal(g.sh[:, 1:], 0.0)
+    # Scale: sqrt of the mean squared distance to the 3 nearest neighbours, the same on every axis.
+    d = np.linalg.norm(points[:, None] - points[None], axis=-1)
+    nearest = np.sort(d, axis=1)[:, 1:4]
+    np.testing.assert_allclose(np.exp(g.log_scales[:, 0]), np.sqrt(np.mean(nearest**2, axis=1)), rtol=1e-5)
+
+
+def test_warp_depth_into_the_same_camera_is_identity_and_moves_with_the_camera():
+    intr = Intrinsics(50.0, 50.0, 20.0, 15.0, 40, 30)
+    depth = np.full((30, 40), 2.0, np.float32)
+    pose = np.eye(4)
+    np.testing.assert_allclose(warp_depth(depth, intr, pose, intr, pose), depth, atol=1e-6)
+    moved = np.eye(4)
+    moved[2, 3] = -0.5  # camera centre at z = +0.5: the camera stepped forward, the wall is 1.5 away
+    warped = warp_depth(depth, intr, pose, intr, moved)
+    assert np.allclose(warped[warped > 0], 1.5, atol=1e-5) and (warped > 0).mean() > 0.5
+
+
+@pytest.fixture(scope="module")
+def small_map(tmp_path_factory):
+    if not REDKITCHEN.is_dir():
+        pytest.skip(f"real test data missing: {REDKITCHEN}")
+    out = tmp_path_factory.mktemp("maps") / "redkitchen"
+    config = MapConfig(iterations=250, downscale=8, pseudo_views_per_pair=2, checkpoint_every=100)
+    info = build_map(REDKITCHEN, "7scenes", out, config, split={"train_count": 6}, dataset_options={})
+    return out, info
+
+
+def test_map_renders_its_training_views_better_than_its_initialisation(small_map):
+    out, info = small_map
+    assert info.quality["psnr_mapping"] > info.quality["psnr_mapping_initial"] + 3.0, info.quality
+    assert np.isfinite(info.quality["psnr_queries_at_gt"])
+    assert info.training["pseudo_views"] > 0, "sensor depth gives the pseudo views a prior"
+
+
+def test_map_directory_is_complete_and_loadable(small_map):
+    out, info = small_map
+    for part in ("gaussians.ply", "map.json", "features.npz", "retrieval.npz", "sparse"):
+        assert (out / part).exists(), part
+    assert not (out / "checkpoint").exists() and not out.with_name(out.name + ".partial").exists()
+    loaded = MapInfo.load(out)
+    assert [v.name for v in loaded.mapping] == [v.name for v in info.mapping] and len(loaded.mapping) == 6
+    g = _core.Gaussians.load(out / "gaussians.ply")
+    assert len(g) == info.stats["num_gaussians"]
+
+
+def test_resume_continues_from_the_checkpoint(tmp_path, monkeypatch):
+    if not REDKITCHEN.is_dir():
+        pytest.skip(f"real test data missing: {REDKITCHEN}")
+    import logs.mapping as mapping
+
+    out = tmp_path / "m"
+    config = MapConfig(iterations=120, downscale=8, pseudo_views_per_pair=0, checkpoint_every=50)
+    real_train = mapping.train
+
+    def interrupted(gaussians, views, cfg, workdir, start=0):
+        # Run 60 iterations (checkpoint at 50), then die like a killed process.
+        real_train(gaussians, views, MapConfig(**{**cfg.__dict__, "iterations": 60}), workdir, start)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(mapping, "train", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        build_map(REDKITCHEN, "7scenes", out, config, split={"train_count": 3}, dataset_options={})
+    assert not out.exists(), "an interrupted run must not leave a finished-looking map"
+    assert (tmp_path / "m.partial" / "checkpoint" / "state.json").is_file()
+    monkeypatch.setattr(mapping, "train", real_train)
+    info = build_map(
+        REDKITCHEN, "7scenes", out, config, split={"train_count": 3}, dataset_options={}, resume=True
+    )
+    assert info.training["iterations"] == 120
+    assert info.quality["psnr_mapping_initial"] is None, (
+        "a resumed run starts from the checkpoint, not the SfM init"
+    )
