@@ -1,0 +1,408 @@
+//! Per-pixel pose Jacobians of the rendered images, by forward-mode differentiation through the renderer.
+//!
+//! # Contract
+//! At a [`RenderState`], for every pixel: `∂colour/∂δ` (3×6), `∂depth/∂δ` (1×6) and `∂occupancy/∂δ` (1×6) with
+//! respect to the pose tangent `δ = [ρ; φ]` of `cam_from_world ← Exp(δ)·cam_from_world` (left, camera frame;
+//! the crate convention). Depth is the renderer's raw `Σ z α T`, occupancy `1 − T_final`. These are the exact
+//! Jacobians of the function whose vector-Jacobian product [`crate::grad::backward_pose`] computes: the tile
+//! lists, the skip decisions (`power > 0`, `α < 1/255`) and the early stop are held fixed (piecewise constant),
+//! the derivative through `min(0.99, ·)` is zero where the clamp is active, and so is the derivative of a colour
+//! channel clamped at 0. So `Jᵀv == backward_pose(v)` for every cotangent `v` (up to f32 rounding), which
+//! the tests check, together with central finite differences of the f64 reference renderer.
+//!
+//! # Per Gaussian (f32, [`splat_tangents`])
+//! With `p = W·μ + t` the camera-space mean: `∂p/∂ρ = I`, `∂p/∂φ = −[p]×`; the camera covariance moves as
+//! `dΣ_cam = [φ]×Σ_cam − Σ_cam[φ]×`; the projection Jacobian `J(p)` (with its frustum clamp: a clamped `x/z`
+//! is constant) moves with `p`, so `dΣ' = dJ Σ_cam Jᵀ + J dΣ_cam Jᵀ + J Σ_cam dJᵀ` and the conic
+//! `d(Σ'⁻¹) = −Σ'⁻¹ dΣ' Σ'⁻¹`; the screen mean and the depth follow `p`; the colour follows the SH view
+//! direction `(μ − c)/‖μ − c‖`, where the camera centre moves by `dc = −Wᵀρ` (rotations about the centre
+//! leave it in place). Opacity does not depend on the pose.
+//!
+//! # Per pixel, front to back
+//! `dα_i = α_i·dpower_i` (0 where clamped), `dC += dc_i α_i T_i + c_i dα_i T_i + c_i α_i dT_i`,
+//! `dD` likewise with `z_i`, `dT_{i+1} = dT_i(1 − α_i) − T_i dα_i`, `dT_0 = 0`; at the end the background adds
+//! `bg·dT_final` to the colour and `dO = −dT_final`. The walk recomputes `T` exactly as the forward pass does
+//! (same f32 operations in the same order) and takes the contributing entries from the state's `n_contrib`,
+//! so every decision is the forward's.
+//!
+//! # Layout and speed
+//! Tiles run in parallel (rayon), each walking the forward's own tile list; inside a tile the 256 pixels are
+//! 32 eight-lane vectors (`wide::f32x8`, pixels across lanes) and each pixel carries its 31 tangent
+//! accumulators (`T`, 6 of `dT`, 18 of `dC`, 6 of `dD`), updated for all six tangent components per splat.
+//! Splats are walked only over the rows of their bounding box and only up to the last contributor of any
+//! pixel of the row, and eight-pixel groups where the splat does not count are skipped. An optional pixel mask
+//! restricts the work to the pixels a caller needs (the others get zero Jacobians). [`for_each_tile`] hands
+//! each tile's Jacobians to a closure (the Gauss-Newton normal equations are reduced there, per tile, without
+//! storing full-image Jacobians) and returns the results in tile order; [`pose_jacobians`] assembles images.
+
+use nalgebra::{Matrix2, Matrix2x3, Matrix3, Vector3};
+use rayon::prelude::*;
+use wide::f32x8;
+
+use crate::gaussians::Gaussians;
+use crate::render::project::{intermediates, View, ALPHA_MAX, TILE};
+use crate::render::rasterize::{splat_alpha_x8, splat_rows, tile_columns, ROW_VECS, TILE_PIXELS, TILE_VECS};
+use crate::render::RenderState;
+use crate::se3::skew;
+use crate::sh;
+use crate::{input_error, Result};
+
+const TS: usize = TILE as usize;
+
+/// Forward derivatives of one splat's screen-space parameters with respect to `δ = [ρ; φ]` (each `[6]`).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct SplatTangents {
+    /// `∂(u, v)/∂δ` of the projected mean.
+    pub mean2d: [[f32; 6]; 2],
+    /// `∂(a, b, c)/∂δ` of the conic's upper triangle.
+    pub conic: [[f32; 6]; 3],
+    /// `∂z/∂δ` of the camera-space depth.
+    pub depth: [f32; 6],
+    /// `∂(r, g, b)/∂δ` of the clamped colour (zero in a channel clamped at 0).
+    pub color: [[f32; 6]; 3],
+}
+
+fn gaussian_tangents(gaussians: &Gaussians, i: usize, view: &View<f32>, state: &RenderState) -> SplatTangents {
+    let it = intermediates::<f32>(gaussians, i, view, &state.settings).expect("a visible splat projects");
+    let (fx, fy) = (view.fx, view.fy);
+    let p = it.p_cam;
+    let (x, y, z) = (p.x, p.y, p.z);
+    let z2 = z * z;
+    let [tx, ty] = it.tan_clamped;
+    let mut out = SplatTangents::default();
+    let sigma = it.cov_cam;
+    let jac = it.jac;
+
+    for m in 0..6 {
+        let e = Vector3::from_fn(|r, _| if r == m % 3 { 1.0f32 } else { 0.0 });
+        // ∂p/∂ρ_m = e_m, ∂p/∂φ_m = −[p]× e_m = e_m × p.
+        let dp = if m < 3 { e } else { e.cross(&p) };
+        out.mean2d[0][m] = fx * dp.x / z - fx * x * dp.z / z2;
+        out.mean2d[1][m] = fy * dp.y / z - fy * y * dp.z / z2;
+        out.depth[m] = dp.z;
+
+        // dJ: J00 = fx/z, J02 = −fx·tx/z, J11 = fy/z, J12 = −fy·ty/z, tx = x/z unless clamped.
+        let dtx = if it.tan_inside[0] { dp.x / z - x * dp.z / z2 } else { 0.0 };
+        let dty = if it.tan_inside[1] { dp.y / z - y * dp.z / z2 } else { 0.0 };
+        let d_jac = Matrix2x3::new(
+            -fx * dp.z / z2,
+            0.0,
+            -fx * (dtx / z - tx * dp.z / z2),
+            0.0,
+            -fy * dp.z / z2,
+            -fy * (dty / z - ty * dp.z / z2),
+        );
+        let half = d_jac * sigma * jac.transpose();
+        let mut d_cov2d: Matrix2<f32> = half + half.transpose();
+        if m >= 3 {
+            let k = skew(&e.map(|v| v as f64)).map(|v| v as f32);
+            let d_sigma: Matrix3<f32> = k * sigma - sigma * k;
+            d_cov2d += jac * d_sigma * jac.transpose();
+        }
+        let d_conic = -(it.conic * d_cov2d * it.conic);
+        out.conic[0][m] = d_conic[(0, 0)];
+        out.conic[1][m] = d_conic[(0, 1)];
+        out.conic[2][m] = d_conic[(1, 1)];
+    }
+
+    // Colour: only the translation moves the camera centre (dc = −Wᵀρ, so d(μ − c) = Wᵀρ).
+    if gaussians.sh_degree > 0 {
+        let coeffs = gaussians.sh_of(i);
+        let mut dbasis = [[0.0f32; 3]; 16];
+        sh::basis_grad(gaussians.sh_degree, it.dir, &mut dbasis);
+        let d = Vector3::from(it.dir);
+        for ch in 0..3 {
+            if it.color_unclamped[ch] <= 0.0 {
+                continue;
+            }
+            // ∂colour/∂dir, then through the normalisation: ∂colour/∂offset = (I − d dᵀ)·v / ‖offset‖.
+            let mut v = Vector3::<f32>::zeros();
+            for (k, db) in dbasis.iter().enumerate().take(gaussians.num_sh_coeffs()).skip(1) {
+                v += Vector3::from(*db) * coeffs[3 * k + ch];
+            }
+            let v_offset = (v - d * d.dot(&v)) / it.dir_len;
+            // ∂offset/∂ρ_m = Wᵀ e_m = row m of W.
+            for m in 0..3 {
+                let row = view.rotation.row(m).transpose();
+                out.color[ch][m] = v_offset.dot(&row);
+            }
+        }
+    }
+    out
+}
+
+/// Per-splat pose tangents, `[N]` index-aligned with the Gaussians (zeros for culled splats).
+pub fn splat_tangents(gaussians: &Gaussians, state: &RenderState) -> Result<Vec<SplatTangents>> {
+    check(gaussians, state)?;
+    let view = View::<f32>::new(&state.camera, &state.cam_from_world);
+    Ok((0..gaussians.len())
+        .into_par_iter()
+        .with_min_len(1024)
+        .map(|i| {
+            if state.splats[i].is_visible() {
+                gaussian_tangents(gaussians, i, &view, state)
+            } else {
+                SplatTangents::default()
+            }
+        })
+        .collect())
+}
+
+fn check(gaussians: &Gaussians, state: &RenderState) -> Result<()> {
+    if gaussians.len() != state.splats.len() {
+        return Err(input_error!(
+            "the render state was made from {} Gaussians, not {}",
+            state.splats.len(),
+            gaussians.len()
+        ));
+    }
+    Ok(())
+}
+
+/// The Jacobians of one tile's pixels, planar (component-major): tile pixel `p = r·16 + c` (row `r`, column
+/// `c` inside the tile) of component `m` of colour channel `ch` is `color[6·ch + m][p]`. Pixels outside the
+/// image or outside the caller's mask are zero.
+#[derive(Clone, Debug)]
+pub struct TileJacobians {
+    /// Tile column and row.
+    pub tx: u32,
+    pub ty: u32,
+    /// Pixels of this tile inside the image (edge tiles are partial).
+    pub cols: usize,
+    pub rows: usize,
+    /// `[18][256]`: `∂colour_ch/∂δ_m` at index `6·ch + m`.
+    pub color: [[f32; TILE_PIXELS]; 18],
+    /// `[6][256]`: `∂depth/∂δ_m`.
+    pub depth: [[f32; TILE_PIXELS]; 6],
+    /// `[6][256]`: `∂occupancy/∂δ_m`.
+    pub occupancy: [[f32; TILE_PIXELS]; 6],
+}
+
+impl TileJacobians {
+    /// Flat image index (`row·width + column`) of tile pixel `(r, c)`.
+    #[inline]
+    pub fn image_index(&self, r: usize, c: usize, width: usize) -> usize {
+        (self.ty as usize * TS + r) * width + self.tx as usize * TS + c
+    }
+
+    /// `∂colour_ch/∂δ` of tile pixel `p = r·16 + c`.
+    #[inline]
+    pub fn color(&self, p: usize, ch: usize) -> [f32; 6] {
+        std::array::from_fn(|m| self.color[6 * ch + m][p])
+    }
+
+    #[inline]
+    pub fn depth(&self, p: usize) -> [f32; 6] {
+        std::array::from_fn(|m| self.depth[m][p])
+    }
+
+    #[inline]
+    pub fn occupancy(&self, p: usize) -> [f32; 6] {
+        std::array::from_fn(|m| self.occupancy[m][p])
+    }
+}
+
+fn tile_jacobians(
+    tx: u32,
+    ty: u32,
+    ids: &[u32],
+    state: &RenderState,
+    tangents: &[SplatTangents],
+    mask: Option<&[bool]>,
+    out: &mut TileJacobians,
+) {
+    let width = state.camera.width as usize;
+    let cols = (state.camera.width - tx * TILE).min(TILE) as usize;
+    let rows = (state.camera.height - ty * TILE).min(TILE) as usize;
+    let xs = tile_columns(tx);
+    let bg = state.settings.background;
+
+    // n_contrib per pixel (0 outside the image and the mask: such lanes never count).
+    let mut n_contrib = [0.0f32; TILE_PIXELS];
+    let mut row_max = [0u32; TS];
+    for r in 0..rows {
+        for c in 0..cols {
+            let o = (ty as usize * TS + r) * width + tx as usize * TS + c;
+            if mask.is_none_or(|m| m[o]) {
+                n_contrib[r * TS + c] = state.n_contrib[o] as f32;
+                row_max[r] = row_max[r].max(state.n_contrib[o]);
+            }
+        }
+    }
+    let n_contrib: [f32x8; TILE_VECS] =
+        std::array::from_fn(|k| f32x8::from(<[f32; 8]>::try_from(&n_contrib[8 * k..8 * k + 8]).unwrap()));
+
+    let mut t = [f32x8::ONE; TILE_VECS];
+    let mut dt = [[f32x8::ZERO; TILE_VECS]; 6];
+    let mut dc = [[f32x8::ZERO; TILE_VECS]; 18];
+    let mut dd = [[f32x8::ZERO; TILE_VECS]; 6];
+    let alpha_max = f32x8::splat(ALPHA_MAX);
+    let half = f32x8::splat(0.5);
+
+    let max_n = row_max.iter().copied().max().unwrap_or(0) as usize;
+    for (j, &id) in ids.iter().enumerate().take(max_n) {
+        let s = &state.splats[id as usize];
+        let st = &tangents[id as usize];
+        let (r0, r1) = splat_rows(s, ty);
+        let [mx, my] = s.mean2d;
+        let [ca, cb, cc] = s.conic.map(f32x8::splat);
+        let col = s.color.map(f32x8::splat);
+        let z = f32x8::splat(s.depth);
+        let d_mx = st.mean2d[0].map(f32x8::splat);
+        let d_my = st.mean2d[1].map(f32x8::splat);
+        let d_a = st.conic[0].map(f32x8::splat);
+        let d_b = st.conic[1].map(f32x8::splat);
+        let d_c = st.conic[2].map(f32x8::splat);
+        let d_z = st.depth.map(f32x8::splat);
+        let d_col = st.color.map(|c| c.map(f32x8::splat));
+        let entry = f32x8::splat(j as f32);
+        for r in r0..r1 {
+            if j as u32 >= row_max[r] {
+                continue;
+            }
+            let dy = f32x8::splat((ty * TILE) as f32 + r as f32 + 0.5 - my);
+            for (h, x) in xs.iter().enumerate() {
+                let k = r * ROW_VECS + h;
+                let dx = *x - f32x8::splat(mx);
+                let (_, raw, alpha, counts) = splat_alpha_x8(s, dx, dy);
+                let ok = counts & entry.simd_lt(n_contrib[k]);
+                if !ok.any() {
+                    continue;
+                }
+                let a_eff = alpha & ok;
+                // dα = α·dpower where the clamp is inactive; the lanes that do not count give exact zeros.
+                let s_alpha = alpha & (ok & raw.simd_le(alpha_max));
+                // ∂power/∂mean = (a dx + b dy, c dy + b dx); ∂power/∂(a, b, c) = (−dx²/2, −dx dy, −dy²/2).
+                let p_mx = s_alpha * (ca * dx + cb * dy);
+                let p_my = s_alpha * (cc * dy + cb * dx);
+                let p_a = -(s_alpha * half * dx * dx);
+                let p_b = -(s_alpha * dx * dy);
+                let p_c = -(s_alpha * half * dy * dy);
+                let tk = t[k];
+                let w = a_eff * tk;
+                for m in 0..6 {
+                    let d_alpha = p_mx * d_mx[m] + p_my * d_my[m] + p_a * d_a[m] + p_b * d_b[m] + p_c * d_c[m];
+                    // u = d(α T) = T dα + α dT.
+                    let u = tk * d_alpha + a_eff * dt[m][k];
+                    for ch in 0..3 {
+                        dc[6 * ch + m][k] += w * d_col[ch][m] + col[ch] * u;
+                    }
+                    dd[m][k] += w * d_z[m] + z * u;
+                    // dT_{i+1} = dT_i (1 − α) − T dα = dT_i − u.
+                    dt[m][k] -= u;
+                }
+                t[k] = ok.select(tk * (f32x8::ONE - alpha), tk);
+            }
+        }
+    }
+
+    out.tx = tx;
+    out.ty = ty;
+    out.cols = cols;
+    out.rows = rows;
+    for k in 0..TILE_VECS {
+        let p = 8 * k;
+        for m in 0..6 {
+            let dtm = dt[m][k];
+            for ch in 0..3 {
+                let v = dc[6 * ch + m][k] + f32x8::splat(bg[ch]) * dtm;
+                out.color[6 * ch + m][p..p + 8].copy_from_slice(&v.to_array());
+            }
+            out.depth[m][p..p + 8].copy_from_slice(&dd[m][k].to_array());
+            out.occupancy[m][p..p + 8].copy_from_slice(&(-dtm).to_array());
+        }
+    }
+}
+
+/// Compute every tile's Jacobians (in parallel) and map each through `f`; the results come back in tile order
+/// (row-major tiles), so a fixed-order reduction of them does not depend on the thread count. With `mask`
+/// (`[H, W]`), only masked pixels are differentiated (the others are zero) and tiles without a masked pixel
+/// are not computed at all (`f` is not called for them, and their slot is `None`).
+pub fn for_each_tile<R, F>(
+    gaussians: &Gaussians,
+    state: &RenderState,
+    mask: Option<&[bool]>,
+    f: F,
+) -> Result<Vec<Option<R>>>
+where
+    R: Send,
+    F: Fn(&TileJacobians) -> R + Sync,
+{
+    check(gaussians, state)?;
+    let n = state.camera.num_pixels();
+    if let Some(m) = mask {
+        if m.len() != n {
+            return Err(input_error!("mask has {} values, expected {n} (H·W)", m.len()));
+        }
+    }
+    let tangents = splat_tangents(gaussians, state)?;
+    let bins = &state.bins;
+    let width = state.camera.width as usize;
+    Ok((0..bins.num_tiles())
+        .into_par_iter()
+        .map_init(
+            || {
+                Box::new(TileJacobians {
+                    tx: 0,
+                    ty: 0,
+                    cols: 0,
+                    rows: 0,
+                    color: [[0.0; TILE_PIXELS]; 18],
+                    depth: [[0.0; TILE_PIXELS]; 6],
+                    occupancy: [[0.0; TILE_PIXELS]; 6],
+                })
+            },
+            |buf, t| {
+                let (tx, ty) = (t as u32 % bins.tiles_x, t as u32 / bins.tiles_x);
+                if let Some(m) = mask {
+                    let cols = (state.camera.width - tx * TILE).min(TILE) as usize;
+                    let rows = (state.camera.height - ty * TILE).min(TILE) as usize;
+                    let any = (0..rows).any(|r| {
+                        let o = (ty as usize * TS + r) * width + tx as usize * TS;
+                        m[o..o + cols].iter().any(|&b| b)
+                    });
+                    if !any {
+                        return None;
+                    }
+                }
+                tile_jacobians(tx, ty, bins.tile(t), state, &tangents, mask, buf);
+                Some(f(buf))
+            },
+        )
+        .collect())
+}
+
+/// Full-image Jacobians: `color [H, W, 3, 6]`, `depth [H, W, 6]`, `occupancy [H, W, 6]`, flat row-major.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PoseJacobians {
+    pub color: Vec<f32>,
+    pub depth: Vec<f32>,
+    pub occupancy: Vec<f32>,
+}
+
+/// The per-pixel pose Jacobians of the images rendered at `state` (see the module contract).
+pub fn pose_jacobians(gaussians: &Gaussians, state: &RenderState) -> Result<PoseJacobians> {
+    let n = state.camera.num_pixels();
+    let width = state.camera.width as usize;
+    type Pixel = (usize, [f32; 18], [f32; 6], [f32; 6]);
+    let tiles: Vec<Option<Vec<Pixel>>> = for_each_tile(gaussians, state, None, |tj| {
+        let mut px = Vec::with_capacity(tj.rows * tj.cols);
+        for r in 0..tj.rows {
+            for c in 0..tj.cols {
+                let p = r * TS + c;
+                let color: [f32; 18] = std::array::from_fn(|k| tj.color[k][p]);
+                px.push((tj.image_index(r, c, width), color, tj.depth(p), tj.occupancy(p)));
+            }
+        }
+        px
+    })?;
+    let mut out = PoseJacobians { color: vec![0.0; 18 * n], depth: vec![0.0; 6 * n], occupancy: vec![0.0; 6 * n] };
+    for px in tiles.into_iter().flatten() {
+        for (o, color, depth, occupancy) in px {
+            out.color[18 * o..18 * o + 18].copy_from_slice(&color);
+            out.depth[6 * o..6 * o + 6].copy_from_slice(&depth);
+            out.occupancy[6 * o..6 * o + 6].copy_from_slice(&occupancy);
+        }
+    }
+    Ok(out)
+}
