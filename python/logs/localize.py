@@ -1,0 +1,232 @@
+"""`logs localize`: a map + query images → a pose file and per-query diagnostics.
+
+Per query (METHOD.md §2): coarse pose by retrieval, covisibility clustering, SIFT matching and PnP-RANSAC
+(`logs.coarse`); then photometric refinement against the Gaussian map in the Rust core (`adam`, the paper's
+optimiser, or `gauss-newton`, Levenberg–Marquardt with analytic per-pixel Jacobians), at the map's training
+resolution unless `--downscale` says otherwise. A query the coarse stage cannot localize is reported as
+`failed` with its reason and gets no pose line: there is never a fallback pose. The refiner keeps the PnP pose
+when refinement does not lower the photometric cost (`accepted: false`).
+
+Outputs: the pose file (`name qw qx qy qz tx ty tz`, cam_from_world, sorted by name) and a JSON list of
+per-query records (status, reason, retrieved images, inliers, coarse and final pose, costs, iterations,
+covariance, time per stage), both written atomically.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from logs import _core
+from logs.coarse import CoarseConfig, CoarseLocalizer, CoarseResult
+from logs.datasets import load_dataset, select_split
+from logs.datasets.base import Frame, Intrinsics
+from logs.datasets.images import load_depth, load_rgb, strip_image_suffix
+from logs.datasets.split import read_name_list
+from logs.errors import InputError
+from logs.features import read_grey
+from logs.mapdir import GAUSSIANS, MapInfo, write_json_atomic
+from logs.mapping import camera_of
+from logs.poses import write_poses
+
+REFINERS = ("gauss-newton", "adam")
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
+
+
+@dataclass
+class LocalizeConfig:
+    refine: bool = True
+    refiner: str = "gauss-newton"
+    use_depth: bool = False  # geometric residual with the query's sensor depth (RGB-D)
+    downscale: float | None = None  # refinement resolution; None = the map's training downscale
+    coarse: CoarseConfig = field(default_factory=CoarseConfig)
+    refine_options: dict = field(default_factory=dict)  # passed to _core.refine_pose
+
+
+@dataclass
+class QueryResult:
+    name: str
+    status: str  # "ok" | "failed"
+    reason: str | None
+    cam_from_world: np.ndarray | None
+    coarse: CoarseResult | None
+    refinement: dict | None
+    timings: dict[str, float]
+
+    def record(self) -> dict:
+        c = self.coarse
+        rec: dict = {
+            "name": self.name,
+            "status": self.status,
+            "reason": self.reason,
+            "cam_from_world": None if self.cam_from_world is None else self.cam_from_world.tolist(),
+            "timings": self.timings,
+        }
+        if c is not None:
+            rec |= {
+                "coarse_status": c.status,
+                "coarse_detail": c.detail,
+                "coarse_cam_from_world": None if c.cam_from_world is None else c.cam_from_world.tolist(),
+                "num_inliers": c.num_inliers,
+                "num_correspondences": c.num_correspondences,
+                "retrieved": c.retrieved,
+                "place": c.place,
+            }
+        if self.refinement is not None:
+            r = self.refinement
+            rec["refinement"] = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in r.items()}
+        return rec
+
+
+class Localizer:
+    """Localizes query images against one map directory (loads it once)."""
+
+    def __init__(self, map_dir: Path, config: LocalizeConfig | None = None) -> None:
+        self.map_dir = Path(map_dir)
+        self.config = config or LocalizeConfig()
+        if self.config.refiner not in REFINERS:
+            raise InputError(f"unknown refiner {self.config.refiner!r}; choose one of {', '.join(REFINERS)}")
+        self.info = MapInfo.load(self.map_dir)
+        self.coarse = CoarseLocalizer.load(self.map_dir, self.config.coarse)
+        self.gaussians = _core.Gaussians.load(self.map_dir / GAUSSIANS) if self.config.refine else None
+        self.downscale = float(self.config.downscale or self.info.training.get("downscale", 1.0))
+
+    def localize_frame(self, frame: Frame) -> QueryResult:
+        """Coarse pose, then refinement, of one query frame (its own pose, if any, is not used)."""
+        start = time.perf_counter()
+        coarse = self.coarse.localize(read_grey(frame.image_path), frame.intrinsics)
+        timings = {f"coarse_{k}": v for k, v in coarse.timings.items()}
+        if not coarse.ok:
+            timings["total"] = time.perf_counter() - start
+            return QueryResult(frame.name, "failed", coarse.reason, None, coarse, None, timings)
+        pose, refinement = coarse.cam_from_world, None
+        if self.config.refine:
+            t0 = time.perf_counter()
+            refinement = self._refine(frame, coarse)
+            timings["refine"] = time.perf_counter() - t0
+            pose = np.asarray(refinement["cam_from_world"], dtype=np.float64)
+        timings["total"] = time.perf_counter() - start
+        return QueryResult(frame.name, "ok", None, pose, coarse, refinement, timings)
+
+    def _refine(self, frame: Frame, coarse: CoarseResult) -> dict:
+        color = load_rgb(frame.image_path, self.downscale)
+        intrinsics = (
+            frame.intrinsics.scaled(1.0 / self.downscale) if self.downscale != 1.0 else frame.intrinsics
+        )
+        if (intrinsics.width, intrinsics.height) != (color.shape[1], color.shape[0]):
+            intrinsics = Intrinsics(
+                intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy, color.shape[1], color.shape[0]
+            )
+        depth = None
+        if self.config.use_depth:
+            if frame.depth_path is None:
+                raise InputError(f"{frame.name}: --depth needs query depth, the dataset has none for it")
+            depth = load_depth(frame.depth_path, frame.depth_scale, self.downscale)
+        keypoints = np.asarray(coarse.inlier_keypoints, dtype=np.float32) / self.downscale
+        result = _core.refine_pose(
+            self.gaussians,
+            camera_of(intrinsics),
+            color,
+            coarse.cam_from_world,
+            query_depth=depth,
+            keypoints=keypoints,
+            optimizer=self.config.refiner,
+            **self.config.refine_options,
+        )
+        return dict(result)
+
+
+def query_frames_from_dataset(path: Path, fmt: str, query_list: Path | None, info: MapInfo) -> list[Frame]:
+    dataset = (
+        load_dataset(path, fmt, **info.dataset_options)
+        if fmt == info.dataset_format
+        else load_dataset(path, fmt)
+    )
+    if query_list is not None:
+        names = {strip_image_suffix(n) for _, n in read_name_list(query_list)}
+        by_name = dataset.by_name()
+        unknown = sorted(names - set(by_name))
+        if unknown:
+            raise InputError(f"{query_list}: {len(unknown)} names are not in the dataset, e.g. {unknown[:3]}")
+        return [by_name[n] for n in sorted(names)]
+    mapped = {v.name for v in info.mapping}
+    _, queries = select_split(dataset)
+    queries = [f for f in queries if f.name not in mapped]
+    if not queries:  # the map used a custom split: the queries are what it did not map
+        queries = [f for f in dataset.frames if f.name not in mapped]
+    return queries
+
+
+def query_frames_from_images(folder: Path, intrinsics_text: str) -> list[Frame]:
+    if not folder.is_dir():
+        raise FileNotFoundError(f"{folder}: image folder not found")
+    try:
+        fx, fy, cx, cy = (float(v) for v in intrinsics_text.split())
+    except ValueError as err:
+        raise InputError(f'--intrinsics must be "fx fy cx cy", got {intrinsics_text!r}') from err
+    frames = []
+    for path in sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES):
+        h, w = read_grey(path).shape
+        frames.append(Frame(path.stem, path, Intrinsics(fx, fy, cx, cy, w, h), np.eye(4)))
+    if not frames:
+        raise InputError(f"{folder}: no images ({', '.join(IMAGE_SUFFIXES)})")
+    return frames
+
+
+def localize_all(localizer: Localizer, frames: list[Frame]) -> list[QueryResult]:
+    results = []
+    with tqdm(frames, desc="localize", unit="query") as bar:
+        for frame in bar:
+            results.append(localizer.localize_frame(frame))
+            bar.set_postfix(failed=sum(r.status != "ok" for r in results))
+    return results
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("map_dir", type=Path, help="a map directory written by `logs map`")
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument(
+        "--dataset", type=Path, help="dataset root (queries: its test split or unmapped images)"
+    )
+    source.add_argument("--images", type=Path, help="a folder of query images (needs --intrinsics)")
+    parser.add_argument("--format", help="dataset format (with --dataset)")
+    parser.add_argument("--query-list", type=Path, help="file with one query name per line (with --dataset)")
+    parser.add_argument("--intrinsics", help='"fx fy cx cy" of the query images (with --images)')
+    parser.add_argument("--out", type=Path, required=True, help="pose file to write")
+    parser.add_argument("--diagnostics", type=Path, help="per-query JSON to write")
+    parser.add_argument("--no-refine", action="store_true", help="PnP poses only")
+    parser.add_argument("--refiner", choices=REFINERS, default="gauss-newton")
+    parser.add_argument("--depth", action="store_true", help="use the queries' sensor depth in refinement")
+    parser.add_argument("--downscale", type=float, help="refinement resolution (default: the map's)")
+    parser.add_argument("--limit", type=int, help="localize only the first N queries")
+
+
+def run(args: argparse.Namespace) -> int:
+    config = LocalizeConfig(
+        refine=not args.no_refine, refiner=args.refiner, use_depth=args.depth, downscale=args.downscale
+    )
+    localizer = Localizer(args.map_dir, config)
+    if args.dataset is not None:
+        if not args.format:
+            raise InputError("--dataset needs --format")
+        frames = query_frames_from_dataset(args.dataset, args.format, args.query_list, localizer.info)
+    else:
+        if not args.intrinsics:
+            raise InputError("--images needs --intrinsics")
+        frames = query_frames_from_images(args.images, args.intrinsics)
+    if args.limit is not None:
+        frames = frames[: args.limit]
+    results = localize_all(localizer, frames)
+    write_poses(args.out, {r.name: r.cam_from_world for r in results if r.status == "ok"})
+    if args.diagnostics:
+        write_json_atomic(args.diagnostics, [r.record() for r in results])
+    failed = [r for r in results if r.status != "ok"]
+    print(f"{len(results) - len(failed)} of {len(results)} queries localized; poses written to {args.out}")
+    for r in failed:
+        print(f"  failed: {r.name} ({r.reason})")
+    return 0
