@@ -24,6 +24,7 @@ pub mod gaussians;
 pub mod grad;
 pub mod jacobian;
 pub mod loss;
+pub mod mask;
 pub mod optim;
 pub mod ply;
 pub mod render;
