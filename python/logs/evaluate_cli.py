@@ -1,0 +1,685 @@
+"""Evaluate a pose file against ground truth: Markdown table on stdout, optional CSV, JSON, Markdown, report.
+
+Usage: ``python -m logs eval POSES.txt --gt (DATASET --format F [--query-list FILE] | GT_POSES.txt)
+[--diagnostics DIAG.json] [--csv FILE] [--json FILE] [--markdown FILE] [--report DIR [--map MAP_DIR]
+[--overlays N]] [--scale S | --nerf-units] [--success T R] [--allow-extra]``
+
+Contract:
+- Ground truth: ``--gt`` naming a FILE is a pose file (``name qw qx qy qz tx ty tz``); naming a DIRECTORY is a
+  dataset read with ``--format`` (its query split: `select_split` with no option), whose frames also give the
+  query images and intrinsics for the report's overlays. ``--query-list FILE`` (one name per line, ``#``
+  comments) restricts the ground truth to the listed queries (any frame of the dataset, or any name of the
+  ground-truth pose file); an unknown name is an error.
+- Names are matched after `strip_image_suffix` on every side (pose file, ground truth, diagnostics), so
+  ``frame-000010.color.png`` matches ``frame-000010``; two names that strip to the same one are an error. A
+  ground-truth query missing from the pose file is a failure (never dropped); an estimate that is not a
+  ground-truth query is an error unless ``--allow-extra`` (then it is ignored and reported).
+- Units: translation errors are in metres times ``--scale`` (default 1). ``--nerf-units`` takes the scale
+  from an LLFF dataset's ``extra["nerf_scale"]`` (the ``--gt`` dataset, else the ``--map``'s dataset) and
+  adds the LLFF success row (< 0.05 units and < 5 degrees) to the table. With a scale other than 1 the table
+  shows translations without unit conversion ("units"), else in centimetres.
+- Diagnostics (``--diagnostics DIAG.json``, what `logs localize` writes): a JSON list of per-query records,
+  or a dict ``{name: record}``, or a dict with a ``"queries"`` list. Each record may hold ``name``,
+  ``status``, ``coarse_cam_from_world`` (4x4, or 3x4, nested list; null = PnP failed), ``cam_from_world``,
+  ``timings`` ``{stage: seconds}`` and ``mask_path`` (a PNG, relative to the JSON file's folder). When any
+  record holds a coarse pose, the table shows a "PnP" column (from those poses; a query with no record or a
+  null coarse pose is a PnP failure) beside the "refined" column (the pose file). Timings add a second table:
+  median seconds per stage and of the per-query total, over the records that have the stage.
+- Outputs: the Markdown (metric table, then the timing table and status counts when there are diagnostics)
+  goes to stdout; ``--markdown`` writes the same text; ``--json`` writes `EvalResult.to_dict()` of the main
+  (refined) result plus ``"coarse"`` (the PnP result's dict), ``"timings"``, ``"status_counts"``,
+  ``"ignored_names"``, ``"translation_unit"``; ``--csv`` writes one row per query: ``name,status,t_err,
+  r_err_deg`` (as `evaluate.write_query_csv`), then ``pnp_status,pnp_t_err,pnp_r_err_deg`` with PnP poses,
+  ``diag_status`` and ``time_<stage>`` columns with diagnostics. All files are written atomically, and only
+  after everything was read and evaluated, so an error leaves no output file. ``--report DIR`` writes
+  `logs.report.write_report` (plots, overlays when ``--map`` is given, ``index.html``) plus ``metrics.json``
+  and ``queries.csv`` in DIR.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import inspect
+import io
+import json
+import math
+import sys
+from collections import Counter
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TypeVar
+
+import numpy as np
+
+from logs.datasets import READERS, Dataset, Frame, load_dataset, select_split, strip_image_suffix
+from logs.datasets.split import read_name_list
+from logs.errors import InputError
+from logs.evaluate import LLFF_SUCCESS_THRESHOLDS, EvalResult, evaluate, markdown_table, success_rate
+from logs.mapdir import MapInfo
+from logs.poses import read_poses, write_text_atomic
+
+COARSE_LABEL = "PnP"
+REFINED_LABEL = "refined"
+TOTAL_STAGE = "total"
+
+T = TypeVar("T")
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Inputs
+# ----------------------------------------------------------------------------------------------------------
+
+
+def normalize_names(items: Mapping[str, T], what: str) -> dict[str, T]:
+    """``items`` keyed by `strip_image_suffix(name)`; two names stripping to the same one → `InputError`."""
+    out: dict[str, T] = {}
+    original: dict[str, str] = {}
+    for name, value in items.items():
+        key = strip_image_suffix(name)
+        if key in out:
+            raise InputError(
+                f"{what}: {original[key]!r} and {name!r} are the same query once the image suffix is stripped"
+            )
+        out[key] = value
+        original[key] = name
+    return out
+
+
+@dataclass
+class GroundTruth:
+    """Ground-truth ``cam_from_world`` poses by (suffix-stripped) name, and the dataset they came from."""
+
+    poses: dict[str, np.ndarray]
+    dataset: Dataset | None = None
+    frames: dict[str, Frame] = field(default_factory=dict)  # query frames by name (dataset ground truth)
+    source: str = ""
+
+
+def load_ground_truth(
+    path: str | Path,
+    dataset_format: str | None = None,
+    query_list: str | Path | None = None,
+    dataset_options: Mapping[str, object] | None = None,
+) -> GroundTruth:
+    """Ground truth from a pose file (``path`` is a file) or a dataset's query split (a directory).
+
+    ``dataset_format`` is required for a directory and refused for a file. ``query_list`` restricts the
+    queries to the listed names (suffixes stripped); a name that is not in the source is an `InputError`.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"ground truth not found: {path}")
+    entries = read_name_list(Path(query_list)) if query_list is not None else None
+    if entries is not None and not entries:
+        raise InputError(f"{query_list}: the query list names no query")
+
+    if path.is_file():
+        if dataset_format is not None:
+            raise InputError(
+                f"--format is for a dataset directory, but {path} is a file (read as a ground-truth pose file)"
+            )
+        poses = normalize_names(read_poses(path), str(path))
+        if entries is not None:
+            poses = {name: poses[name] for name in _check_listed(entries, poses, query_list, str(path))}
+        if not poses:
+            raise InputError(f"{path}: the ground-truth pose file holds no pose")
+        return GroundTruth(poses=poses, source=str(path))
+
+    if dataset_format is None:
+        raise InputError(f"{path} is a directory: give its dataset format with --format")
+    dataset = load_dataset(path, dataset_format, **dict(dataset_options or {}))
+    if entries is not None:
+        by_name = dataset.by_name()
+        frames = [by_name[name] for name in _check_listed(entries, by_name, query_list, f"dataset {path}")]
+    else:
+        _, frames = select_split(dataset)
+        if not frames:
+            raise InputError(
+                f"dataset {path} ({dataset_format}) has no query split; choose the queries with --query-list"
+            )
+    frames_by_name = normalize_names({f.name: f for f in frames}, f"dataset {path}")
+    return GroundTruth(
+        poses={name: np.asarray(f.cam_from_world, dtype=np.float64) for name, f in frames_by_name.items()},
+        dataset=dataset,
+        frames=frames_by_name,
+        source=f"{path} ({dataset_format})",
+    )
+
+
+def _check_listed(
+    entries: Sequence[tuple[int, str]], known: Mapping[str, object], list_path: object, what: str
+) -> list[str]:
+    unknown = [(lineno, name) for lineno, name in entries if name not in known]
+    if unknown:
+        shown = ", ".join(f"line {lineno}: {name!r}" for lineno, name in unknown[:5])
+        examples = ", ".join(sorted(known)[:3])
+        raise InputError(
+            f"{list_path}: {len(unknown)} listed name(s) are not in {what} ({shown}); names look like: {examples}"
+        )
+    return sorted({name for _, name in entries})
+
+
+@dataclass
+class Diagnostics:
+    """Per-query diagnostics records by (suffix-stripped) name; see the module docstring for the fields."""
+
+    records: dict[str, dict]
+    path: Path | None = None
+
+    @property
+    def has_coarse(self) -> bool:
+        return any("coarse_cam_from_world" in r for r in self.records.values())
+
+    def coarse_estimates(self) -> dict[str, np.ndarray | None]:
+        """``{name: PnP pose or None}`` of the records that say something about the coarse pose."""
+        out: dict[str, np.ndarray | None] = {}
+        for name, record in self.records.items():
+            value = record.get("coarse_cam_from_world")
+            out[name] = None if value is None else _matrix(value, f"{self.path}: query {name!r}")
+        return out
+
+    def stage_times(self) -> dict[str, dict[str, float]]:
+        """``{stage: {name: seconds}}`` in first-seen order, then ``"total"`` (the per-query sum) if any."""
+        stages: dict[str, dict[str, float]] = {}
+        totals: dict[str, float] = {}
+        for name, record in self.records.items():
+            timings = record.get("timings") or {}
+            if not isinstance(timings, Mapping):
+                raise InputError(
+                    f"{self.path}: query {name!r}: 'timings' must be an object {{stage: seconds}}"
+                )
+            for stage, seconds in timings.items():
+                if isinstance(seconds, bool) or not isinstance(seconds, (int, float)) or not seconds >= 0:
+                    raise InputError(
+                        f"{self.path}: query {name!r}: timing {stage!r} must be a non-negative number, "
+                        f"got {seconds!r}"
+                    )
+                stages.setdefault(str(stage), {})[name] = float(seconds)
+                totals[name] = totals.get(name, 0.0) + float(seconds)
+        if stages and TOTAL_STAGE not in stages:
+            stages[TOTAL_STAGE] = totals
+        return stages
+
+    def median_timings(self) -> dict[str, float]:
+        """Median seconds per stage (over the records with that stage), in `stage_times` order."""
+        return {
+            stage: float(np.median(list(values.values()))) for stage, values in self.stage_times().items()
+        }
+
+    def pose_mismatches(self, estimates: Mapping[str, np.ndarray | None], tol: float = 1e-6) -> list[str]:
+        """Names whose record's ``cam_from_world`` differs from ``estimates`` (a sign of mismatched files)."""
+        out = []
+        for name, record in self.records.items():
+            value = record.get("cam_from_world")
+            est = estimates.get(name)
+            if value is None or est is None:
+                continue
+            try:
+                if not np.allclose(np.asarray(value, dtype=np.float64)[:3], est[:3], atol=tol, rtol=0.0):
+                    out.append(name)
+            except (TypeError, ValueError):
+                out.append(name)
+        return sorted(out)
+
+    def status_counts(self) -> dict[str, int]:
+        counts = Counter(str(r["status"]) for r in self.records.values() if r.get("status") is not None)
+        return dict(sorted(counts.items()))
+
+    def mask_path(self, name: str) -> Path | None:
+        """The record's ``mask_path``, resolved against the diagnostics file's folder."""
+        value = self.records.get(name, {}).get("mask_path")
+        if not value:
+            return None
+        path = Path(str(value))
+        if not path.is_absolute() and self.path is not None:
+            path = self.path.parent / path
+        return path
+
+
+def load_diagnostics(path: str | Path) -> Diagnostics:
+    """Read a diagnostics JSON (a list of records, ``{name: record}`` or ``{"queries": [...]}``)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"diagnostics file not found: {path}")
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise InputError(f"{path}: not valid JSON ({err})") from None
+    if isinstance(data, dict) and isinstance(data.get("queries"), list):
+        data = data["queries"]
+    raw: dict[str, dict] = {}
+    if isinstance(data, list):
+        for i, record in enumerate(data):
+            if not isinstance(record, dict) or not isinstance(record.get("name"), str):
+                raise InputError(f"{path}: record {i} must be an object with a string 'name'")
+            if record["name"] in raw:
+                raise InputError(f"{path}: duplicate record for {record['name']!r}")
+            raw[record["name"]] = record
+    elif isinstance(data, dict):
+        for key, record in data.items():
+            if not isinstance(record, dict):
+                raise InputError(f"{path}: record {key!r} must be an object")
+            raw[str(record.get("name", key))] = record
+    else:
+        raise InputError(f"{path}: expected a list of per-query records or an object keyed by query name")
+    return Diagnostics(records=normalize_names(raw, str(path)), path=path)
+
+
+def _matrix(value: object, what: str) -> np.ndarray:
+    try:
+        m = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(f"{what}: coarse_cam_from_world is not a numeric matrix") from None
+    if m.shape == (3, 4):
+        m = np.vstack([m, [0.0, 0.0, 0.0, 1.0]])
+    if m.shape != (4, 4):
+        raise InputError(f"{what}: coarse_cam_from_world must be 4x4 (or 3x4), got shape {m.shape}")
+    return m
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Evaluation
+# ----------------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Evaluation:
+    """Everything `logs eval` reports: one `EvalResult` per method, in table order (PnP first)."""
+
+    results: dict[str, EvalResult]
+    main: str  # key of the pose file's result
+    coarse: str | None = None  # key of the PnP result, if the diagnostics had coarse poses
+    diagnostics: Diagnostics | None = None
+    estimates: dict[str, np.ndarray | None] = field(default_factory=dict)  # the main method's, by name
+    translation_unit: str = "cm"  # markdown_table unit: "cm" (metric) or "units" (scaled)
+    success: tuple[float, float] | None = None
+
+    @property
+    def result(self) -> EvalResult:
+        return self.results[self.main]
+
+    def timings(self) -> dict[str, float]:
+        return self.diagnostics.median_timings() if self.diagnostics is not None else {}
+
+
+def evaluate_poses(
+    estimates: Mapping[str, np.ndarray | None],
+    ground_truth: Mapping[str, np.ndarray],
+    *,
+    diagnostics: Diagnostics | None = None,
+    scale: float = 1.0,
+    allow_extra: bool = False,
+    label: str = REFINED_LABEL,
+    success: tuple[float, float] | None = None,
+) -> Evaluation:
+    """Evaluate ``estimates`` (and the diagnostics' PnP poses, if any) against ``ground_truth`` by name.
+
+    Names are suffix-stripped on both sides first (`normalize_names`).
+    """
+    estimates = normalize_names(estimates, "estimates")
+    ground_truth = normalize_names(ground_truth, "ground truth")
+    results: dict[str, EvalResult] = {}
+    coarse = None
+    if diagnostics is not None and diagnostics.has_coarse:
+        coarse = COARSE_LABEL
+        results[coarse] = _evaluate(
+            diagnostics.coarse_estimates(), ground_truth, scale, allow_extra, "diagnostics"
+        )
+    results[label] = _evaluate(estimates, ground_truth, scale, allow_extra, "pose file")
+    return Evaluation(
+        results=results,
+        main=label,
+        coarse=coarse,
+        diagnostics=diagnostics,
+        estimates=estimates,
+        translation_unit="cm" if scale == 1.0 else "units",
+        success=success,
+    )
+
+
+def _evaluate(
+    estimates: Mapping[str, np.ndarray | None],
+    ground_truth: Mapping[str, np.ndarray],
+    scale: float,
+    allow_extra: bool,
+    what: str,
+) -> EvalResult:
+    try:
+        return evaluate(estimates, ground_truth, scale=scale, allow_extra=allow_extra)
+    except InputError as err:
+        hint = " (--allow-extra ignores them)" if "not in the ground truth" in str(err) else ""
+        raise InputError(f"{what}: {err}{hint}") from None
+
+
+def summary_dict(evaluation: Evaluation) -> dict:
+    """The JSON summary: the main result's `to_dict()` plus ``coarse``, ``timings``, ``status_counts``, ..."""
+    data = evaluation.result.to_dict()
+    data["method"] = evaluation.main
+    data["translation_unit"] = "m" if evaluation.translation_unit == "cm" else "scaled units"
+    data["ignored_names"] = list(evaluation.result.ignored_names)
+    if evaluation.success is not None:
+        t, r = evaluation.success
+        data["success"] = {"t": t, "r_deg": r, "rate": _success(evaluation.result, t, r)}
+    if evaluation.coarse is not None:
+        coarse = evaluation.results[evaluation.coarse]
+        data["coarse"] = coarse.to_dict()
+        if evaluation.success is not None:
+            t, r = evaluation.success
+            data["coarse"]["success"] = {"t": t, "r_deg": r, "rate": _success(coarse, t, r)}
+    if evaluation.diagnostics is not None:
+        times = evaluation.diagnostics.stage_times()
+        data["timings"] = {
+            "median_s": evaluation.timings(),
+            "count": {stage: len(v) for stage, v in times.items()},
+        }
+        data["status_counts"] = evaluation.diagnostics.status_counts()
+    return data
+
+
+def _success(result: EvalResult, t: float, r: float) -> float:
+    return success_rate(result.records, t, r)
+
+
+def summary_markdown(evaluation: Evaluation) -> str:
+    """The metric table (methods side by side), then the timing table and status counts when available."""
+    text = markdown_table(
+        evaluation.results, translation_unit=evaluation.translation_unit, success=evaluation.success
+    )
+    diag = evaluation.diagnostics
+    if diag is not None:
+        timings = diag.median_timings()
+        if timings:
+            counts = {stage: len(v) for stage, v in diag.stage_times().items()}
+            lines = ["| stage | median time (s) | queries |", "|---|---:|---:|"]
+            lines += [f"| {stage} | {seconds:.3f} | {counts[stage]} |" for stage, seconds in timings.items()]
+            text += "\n" + "\n".join(lines) + "\n"
+        statuses = diag.status_counts()
+        if statuses:
+            text += "\nstatus: " + ", ".join(f"{status} {n}" for status, n in statuses.items()) + "\n"
+    ignored = evaluation.result.ignored_names
+    if ignored:
+        shown = ", ".join(ignored[:5]) + (", ..." if len(ignored) > 5 else "")
+        text += f"\nignored {len(ignored)} estimate(s) not in the ground truth: {shown}\n"
+    return text
+
+
+def query_csv(evaluation: Evaluation) -> str:
+    """The per-query CSV text (see the module docstring for the columns)."""
+    main = {r.name: r for r in evaluation.result.records}
+    coarse = (
+        {r.name: r for r in evaluation.results[evaluation.coarse].records}
+        if evaluation.coarse is not None
+        else None
+    )
+    diag = evaluation.diagnostics
+    times = diag.stage_times() if diag is not None else {}
+    header = ["name", "status", "t_err", "r_err_deg"]
+    if coarse is not None:
+        header += ["pnp_status", "pnp_t_err", "pnp_r_err_deg"]
+    if diag is not None:
+        header.append("diag_status")
+    stages = list(evaluation.timings())
+    header += [f"time_{stage}" for stage in stages]
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(header)
+    for name in sorted(main):
+        r = main[name]
+        row = [name, r.status, repr(float(r.t_err)), repr(float(r.r_err))]
+        if coarse is not None:
+            c = coarse[name]
+            row += [c.status, repr(float(c.t_err)), repr(float(c.r_err))]
+        if diag is not None:
+            status = diag.records.get(name, {}).get("status")
+            row.append("" if status is None else str(status))
+        row += [repr(times[stage][name]) if name in times[stage] else "" for stage in stages]
+        writer.writerow(row)
+    return buffer.getvalue()
+
+
+# ----------------------------------------------------------------------------------------------------------
+# CLI
+# ----------------------------------------------------------------------------------------------------------
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (math.isfinite(value) and value > 0.0):
+        raise argparse.ArgumentTypeError(f"must be a positive finite number, got {text!r}")
+    return value
+
+
+def _non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter  # keep the module docstring's layout
+    parser.add_argument(
+        "poses", type=Path, metavar="POSES.txt", help="estimated poses (name qw qx qy qz tx ty tz)"
+    )
+    parser.add_argument(
+        "--gt",
+        type=Path,
+        required=True,
+        metavar="PATH",
+        help="ground truth: a pose file, or a dataset directory (then --format is required)",
+    )
+    parser.add_argument(
+        "--format", dest="dataset_format", metavar="F", help="dataset format of a --gt directory"
+    )
+    parser.add_argument(
+        "--query-list", type=Path, metavar="FILE", help="evaluate only the queries listed here"
+    )
+    parser.add_argument(
+        "--diagnostics", type=Path, metavar="DIAG.json", help="per-query records of logs localize"
+    )
+    parser.add_argument("--csv", type=Path, metavar="FILE", help="write per-query errors (CSV)")
+    parser.add_argument("--json", type=Path, metavar="FILE", help="write the summary (JSON)")
+    parser.add_argument("--markdown", type=Path, metavar="FILE", help="write the printed tables (Markdown)")
+    parser.add_argument(
+        "--report", type=Path, metavar="DIR", help="write plots, overlays and index.html here"
+    )
+    parser.add_argument("--map", type=Path, metavar="MAP_DIR", help="map to render overlays with (--report)")
+    parser.add_argument(
+        "--overlays",
+        type=_non_negative_int,
+        default=6,
+        metavar="N",
+        help="overlay images, worst and best (6)",
+    )
+    units = parser.add_mutually_exclusive_group()
+    units.add_argument("--scale", type=_positive_float, metavar="S", help="multiply translation errors by S")
+    units.add_argument(
+        "--nerf-units", action="store_true", help="translation in NeRF units (LLFF dataset's nerf_scale)"
+    )
+    parser.add_argument(
+        "--success",
+        type=float,
+        nargs=2,
+        metavar=("T", "R"),
+        help="add a success-rate row (t < T, r < R degrees); default with --nerf-units: 0.05 5",
+    )
+    parser.add_argument(
+        "--allow-extra", action="store_true", help="ignore estimates that are not ground-truth queries"
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    # Read and check everything first; write nothing until the evaluation succeeded.
+    for flag, path in (("--csv", args.csv), ("--json", args.json), ("--markdown", args.markdown)):
+        if path is not None and not Path(path).parent.is_dir():
+            raise FileNotFoundError(f"{flag}: folder not found: {Path(path).parent}")
+    if args.query_list is not None and not args.query_list.is_file():
+        raise FileNotFoundError(f"query list not found: {args.query_list}")
+    if not args.poses.is_file():
+        raise FileNotFoundError(f"pose file not found: {args.poses}")
+    if args.map is not None and args.report is None:
+        print("logs eval: note: --map is only used for the --report overlays", file=sys.stderr)
+
+    map_info = MapInfo.load(args.map) if args.map is not None else None
+
+    gt = load_ground_truth(
+        args.gt, args.dataset_format, args.query_list, dataset_options=_map_options(map_info, args)
+    )
+    estimates = read_poses(args.poses)
+    diagnostics = load_diagnostics(args.diagnostics) if args.diagnostics is not None else None
+
+    scale = 1.0
+    success: tuple[float, float] | None = None
+    if args.success is not None:
+        success = (float(args.success[0]), float(args.success[1]))
+    images_dataset = gt.dataset
+    if args.nerf_units:
+        if images_dataset is None and map_info is not None:
+            images_dataset = _map_dataset(map_info)
+        scale = _nerf_scale(images_dataset)
+        if success is None:
+            success = LLFF_SUCCESS_THRESHOLDS
+    elif args.scale is not None:
+        scale = args.scale
+
+    evaluation = evaluate_poses(
+        estimates,
+        gt.poses,
+        diagnostics=diagnostics,
+        scale=scale,
+        allow_extra=args.allow_extra,
+        label=REFINED_LABEL if diagnostics is not None else (args.poses.stem or REFINED_LABEL),
+        success=success,
+    )
+    if diagnostics is not None:
+        mismatched = diagnostics.pose_mismatches(evaluation.estimates)
+        if mismatched:
+            print(
+                f"logs eval: note: {len(mismatched)} diagnostics record(s) hold a cam_from_world that differs "
+                f"from the pose file (e.g. {', '.join(mismatched[:3])}); the pose file is evaluated",
+                file=sys.stderr,
+            )
+    markdown = summary_markdown(evaluation)
+    summary_json = json.dumps(summary_dict(evaluation), indent=2, allow_nan=False) + "\n"
+    csv_text = query_csv(evaluation)
+
+    sys.stdout.write(markdown)
+    if args.markdown is not None:
+        write_text_atomic(args.markdown, markdown)
+    if args.json is not None:
+        write_text_atomic(args.json, summary_json)
+    if args.csv is not None:
+        write_text_atomic(args.csv, csv_text)
+    if args.report is not None:
+        _write_report(args, evaluation, markdown, summary_json, csv_text, gt, map_info)
+    return 0
+
+
+def _map_options(map_info: MapInfo | None, args: argparse.Namespace) -> dict:
+    """The map's dataset options when ``--gt`` is the dataset the map was built from (same reader setup)."""
+    if map_info is None or args.dataset_format is None or not Path(args.gt).is_dir():
+        return {}
+    same_path = Path(map_info.dataset_path).resolve() == Path(args.gt).resolve()
+    same_format = str(map_info.dataset_format).lower() == str(args.dataset_format).lower()
+    return _reader_options(map_info) if same_path and same_format else {}
+
+
+def _reader_options(map_info: MapInfo) -> dict:
+    """The map's dataset options the reader accepts (map.json may also record split or other settings)."""
+    reader = READERS.get(str(map_info.dataset_format).lower())
+    if reader is None:
+        return {}
+    accepted = set(inspect.signature(reader).parameters) - {"root"}
+    return {k: v for k, v in dict(map_info.dataset_options).items() if k in accepted}
+
+
+def _map_dataset(map_info: MapInfo) -> Dataset:
+    return load_dataset(map_info.dataset_path, map_info.dataset_format, **_reader_options(map_info))
+
+
+def _nerf_scale(dataset: Dataset | None) -> float:
+    if dataset is None:
+        raise InputError("--nerf-units needs an LLFF dataset: give it as --gt DIR --format llff (or --map)")
+    scale = dataset.extra.get("nerf_scale")
+    if scale is None:
+        raise InputError(
+            f"--nerf-units: the {dataset.format} dataset at {dataset.root} has no nerf_scale "
+            "(only the LLFF reader provides it); pass --scale S instead"
+        )
+    return float(scale)
+
+
+def _write_report(
+    args: argparse.Namespace,
+    evaluation: Evaluation,
+    markdown: str,
+    summary_json: str,
+    csv_text: str,
+    gt: GroundTruth,
+    map_info: MapInfo | None,
+) -> None:
+    from logs import report
+
+    gaussians = None
+    sources: dict[str, report.OverlaySource] = {}
+    notes: list[str] = []
+    if args.overlays > 0:
+        if args.map is None:
+            notes.append("no overlays: pass --map MAP_DIR to render the map at the estimated poses")
+        else:
+            frames = gt.frames
+            if not frames and map_info is not None:
+                try:
+                    frames = normalize_names(_map_dataset(map_info).by_name(), "map dataset")
+                except (OSError, InputError) as err:
+                    notes.append(f"no overlays: cannot read the map's dataset for the query images ({err})")
+            estimates = evaluation.estimates
+            for name, frame in frames.items():
+                if estimates.get(name) is not None and name in gt.poses:
+                    mask = evaluation.diagnostics.mask_path(name) if evaluation.diagnostics else None
+                    sources[name] = report.OverlaySource(
+                        frame.image_path, frame.intrinsics, estimates[name], mask_path=mask
+                    )
+            if sources:
+                from logs import _core
+
+                gaussians = _core.Gaussians.load(Path(args.map) / "gaussians.ply")
+    files = report.write_report(
+        args.report,
+        evaluation.results,
+        summary_markdown=markdown,
+        gaussians=gaussians,
+        overlay_sources=sources,
+        num_overlays=args.overlays,
+        overlay_method=evaluation.main,
+        translation_unit=evaluation.translation_unit,
+        success=evaluation.success,
+        attachments={"metrics.json": summary_json, "queries.csv": csv_text},
+        notes=notes,
+        title=f"logs eval: {args.poses.name} vs {gt.source}",
+    )
+    for note in files.notes:
+        print(f"logs eval: note: {note}", file=sys.stderr)
+    print(f"report: {files.index}", file=sys.stderr)
+
+
+__all__ = [
+    "Diagnostics",
+    "Evaluation",
+    "GroundTruth",
+    "evaluate_poses",
+    "load_diagnostics",
+    "load_ground_truth",
+    "normalize_names",
+    "query_csv",
+    "summary_dict",
+    "summary_markdown",
+]
