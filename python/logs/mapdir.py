@@ -81,7 +81,8 @@ class MapInfo:
             if version != MAP_VERSION:
                 raise InputError(f"{path}: map version {version!r}, this logs reads version {MAP_VERSION}")
             mapping = [
-                MappingView(v["name"], Intrinsics(**v["intrinsics"]), v["cam_from_world"]) for v in data.pop("mapping")
+                MappingView(v["name"], Intrinsics(**v["intrinsics"]), v["cam_from_world"])
+                for v in data.pop("mapping")
             ]
             return MapInfo(mapping=mapping, **data)
         except (KeyError, TypeError, json.JSONDecodeError) as err:
