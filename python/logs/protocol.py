@@ -1,0 +1,92 @@
+"""The pose-recovery protocol of LLFF / Mip-NeRF 360 (METHOD.md §4): refine from perturbed true poses.
+
+For each query image of a map (its `query_names`, e.g. LLFF's test split), the true pose is perturbed by a
+seeded tangent of the "small" (δs: 0–0.1 units, 0–20°) or "medium" (δm: 0.1–0.2 units, 20–40°) preset in
+NeRF units (the dataset's `nerf_scale`: 0.75 × the smallest near bound = 1), photometric refinement runs from
+there (no PnP, no keypoint mask), and success is an error below 0.05 units and 5°.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from logs import _core
+from logs.datasets import load_dataset
+from logs.datasets.base import Intrinsics
+from logs.datasets.images import load_rgb
+from logs.errors import InputError
+from logs.evaluate import LLFF_SUCCESS_THRESHOLDS, EvalResult, evaluate, success_rate
+from logs.mapdir import GAUSSIANS, MapInfo
+from logs.mapping import camera_of
+from logs.perturb import apply_perturbation, sample_preset
+
+
+@dataclass
+class RecoveryRun:
+    preset: str
+    refiner: str
+    result: EvalResult  # errors in NeRF units
+    start: EvalResult  # the perturbed starting poses, for reference
+    success: float  # fraction of queries under 0.05 units and 5°
+    success_start: float
+    median_seconds: float
+    records: list[dict]
+
+
+def pose_recovery(
+    map_dir: Path,
+    *,
+    preset: str = "small",
+    refiner: str = "gauss-newton",
+    seed: int = 0,
+    downscale: float | None = None,
+    refine_options: dict | None = None,
+) -> RecoveryRun:
+    info = MapInfo.load(map_dir)
+    dataset = load_dataset(info.dataset_path, info.dataset_format, **info.dataset_options)
+    scale = dataset.extra.get("nerf_scale")
+    if scale is None:
+        raise InputError(
+            f"{info.dataset_path}: the {info.dataset_format} reader gives no nerf_scale for this protocol"
+        )
+    by_name = dataset.by_name()
+    names = [n for n in info.query_names if n in by_name]
+    if not names:
+        raise InputError(f"{map_dir}: the map has no query images to run the protocol on")
+    gaussians = _core.Gaussians.load(Path(map_dir) / GAUSSIANS)
+    downscale = float(downscale or info.training.get("downscale", 1.0))
+    deltas = sample_preset(preset, len(names), seed, translation_scale=1.0 / scale)
+    truth, starts, estimates, records, seconds = {}, {}, {}, [], []
+    for name, delta in zip(names, deltas, strict=True):
+        frame = by_name[name]
+        color = load_rgb(frame.image_path, downscale)
+        i = frame.intrinsics.scaled(1.0 / downscale) if downscale != 1.0 else frame.intrinsics
+        i = Intrinsics(i.fx, i.fy, i.cx, i.cy, color.shape[1], color.shape[0])
+        start = apply_perturbation(frame.cam_from_world, delta)
+        t0 = time.perf_counter()
+        out = dict(
+            _core.refine_pose(
+                gaussians, camera_of(i), color, start, optimizer=refiner, **(refine_options or {})
+            )
+        )
+        seconds.append(time.perf_counter() - t0)
+        truth[name], starts[name] = frame.cam_from_world, start
+        estimates[name] = np.asarray(out["cam_from_world"], dtype=np.float64)
+        records.append({"name": name, "status": out.get("status"), "iterations": out.get("iterations")})
+    result = evaluate(estimates, truth, scale=scale)
+    start_result = evaluate(starts, truth, scale=scale)
+    t, r = LLFF_SUCCESS_THRESHOLDS
+    return RecoveryRun(
+        preset,
+        refiner,
+        result,
+        start_result,
+        success_rate(result.records, t, r),
+        success_rate(start_result.records, t, r),
+        float(np.median(seconds)),
+        records,
+    )
