@@ -27,6 +27,7 @@ pub mod loss;
 pub mod mask;
 pub mod optim;
 pub mod ply;
+pub mod refine;
 pub mod render;
 pub mod se3;
 pub mod sh;
