@@ -87,3 +87,40 @@ def num_threads() -> int: ...
 def synthetic_room(
     count: int, sh_degree: int, camera: Camera, cam_from_world: npt.ArrayLike, seed: int = 0
 ) -> Gaussians: ...
+
+# Pose refinement (crates/logs-py/src/refine.rs over logs_core::refine and logs_core::jacobian).
+def refine_pose(
+    gaussians: Gaussians,
+    camera: Camera,
+    query_color: npt.ArrayLike,
+    init_cam_from_world: npt.ArrayLike,
+    *,
+    query_depth: npt.ArrayLike | None = None,
+    keypoints: npt.ArrayLike | None = None,
+    optimizer: str = "gauss-newton",
+    max_iterations: int | None = None,
+    pyramid_levels: int | None = None,
+    loss: str | None = None,
+    huber_color: float = 0.1,
+    huber_depth: float = 0.1,
+    lambda_geo: float = 0.01,
+    optimize_brightness: bool = True,
+    gradient_mask: str = "median",
+    gradient_threshold: float | None = None,
+    feature_radius: int = 10,
+    min_occupancy: float = 0.99,
+    lr: float | None = None,
+    min_step: float | None = None,
+    initial_damping: float | None = None,
+    background: tuple[float, float, float] | None = None,
+) -> dict[str, object]:
+    """Keys: cam_from_world [4,4] (also "pose"), a, b, accepted, status, iterations, initial_cost, final_cost,
+    mask_pixels, covariance [6,6] | None, history (list of dicts), seconds."""
+    ...
+
+def pose_jacobian(
+    gaussians: Gaussians,
+    camera: Camera,
+    cam_from_world: npt.ArrayLike,
+    background: tuple[float, float, float] | None = None,
+) -> dict[str, npt.NDArray[np.float32]]: ...

@@ -6,6 +6,7 @@ use pyo3::prelude::*;
 mod arrays;
 mod error;
 mod gaussians;
+mod refine;
 mod render;
 mod train;
 
@@ -19,5 +20,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(render::num_threads, m)?)?;
     m.add_function(wrap_pyfunction!(gaussians::synthetic_room, m)?)?;
     train::register(m)?;
+    refine::register(m)?;
     Ok(())
 }
