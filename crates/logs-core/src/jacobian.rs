@@ -27,11 +27,15 @@
 //!
 //! # Layout and speed
 //! Tiles run in parallel (rayon), each walking the forward's own tile list; inside a tile the 256 pixels are
-//! 32 eight-lane vectors (`wide::f32x8`, pixels across lanes) and each pixel carries its 31 tangent
-//! accumulators (`T`, 6 of `dT`, 18 of `dC`, 6 of `dD`), updated for all six tangent components per splat.
-//! Splats are walked only over the rows of their bounding box and only up to the last contributor of any
-//! pixel of the row, and eight-pixel groups where the splat does not count are skipped. An optional pixel mask
-//! restricts the work to the pixels a caller needs (the others get zero Jacobians). [`for_each_tile`] hands
+//! the pixels to differentiate (inside the image and the caller's mask) are packed in raster order into
+//! eight-lane groups (`wide::f32x8`, pixels across lanes), so the work follows the masked pixels; each pixel
+//! carries its 31 tangent accumulators (`T`, 6 of `dT`, 18 of `dC`, 6 of `dD`, contiguous per group), updated
+//! for all six tangent components per splat (the colour's rotation tangents are zero by construction and skipped; the depth
+//! accumulators only when asked for). No fused multiply-add: `wide` falls back to a libm call per lane without
+//! the FMA target feature, and portable builds lack it.
+//! A splat is applied to a group only where the forward pass composited it: lanes on the rows of its bounding
+//! box (the forward's row restriction), up to each pixel's last contributor; groups outside its bounding box,
+//! or where it counts in no lane, are skipped. Pixels outside the mask get zero Jacobians. [`for_each_tile`] hands
 //! each tile's Jacobians to a closure (the Gauss-Newton normal equations are reduced there, per tile, without
 //! storing full-image Jacobians) and returns the results in tile order; [`pose_jacobians`] assembles images.
 
@@ -41,7 +45,7 @@ use wide::f32x8;
 
 use crate::gaussians::Gaussians;
 use crate::render::project::{intermediates, View, ALPHA_MAX, TILE};
-use crate::render::rasterize::{splat_alpha_x8, splat_rows, tile_columns, ROW_VECS, TILE_PIXELS, TILE_VECS};
+use crate::render::rasterize::{splat_alpha_x8, splat_rows, TILE_PIXELS, TILE_VECS};
 use crate::render::RenderState;
 use crate::se3::skew;
 use crate::sh;
@@ -202,7 +206,18 @@ impl TileJacobians {
     }
 }
 
-fn tile_jacobians(
+/// The tangent accumulators of eight pixels (one lane each).
+#[derive(Clone, Copy)]
+struct Acc {
+    t: f32x8,
+    dt: [f32x8; 6],
+    /// `6·ch + m`.
+    dc: [f32x8; 18],
+    dd: [f32x8; 6],
+}
+
+#[allow(clippy::too_many_arguments)]
+fn tile_jacobians<const DEPTH: bool>(
     tx: u32,
     ty: u32,
     ids: &[u32],
@@ -214,36 +229,60 @@ fn tile_jacobians(
     let width = state.camera.width as usize;
     let cols = (state.camera.width - tx * TILE).min(TILE) as usize;
     let rows = (state.camera.height - ty * TILE).min(TILE) as usize;
-    let xs = tile_columns(tx);
     let bg = state.settings.background;
 
-    // n_contrib per pixel (0 outside the image and the mask: such lanes never count).
-    let mut n_contrib = [0.0f32; TILE_PIXELS];
-    let mut row_max = [0u32; TS];
+    // The pixels to differentiate (inside the image and the mask), packed in raster order into eight-lane
+    // groups: the work follows the masked pixels, and groups stay compact (a row or two of the tile).
+    let mut pixels = [0u16; TILE_PIXELS];
+    let mut count = 0;
     for r in 0..rows {
         for c in 0..cols {
             let o = (ty as usize * TS + r) * width + tx as usize * TS + c;
             if mask.is_none_or(|m| m[o]) {
-                n_contrib[r * TS + c] = state.n_contrib[o] as f32;
-                row_max[r] = row_max[r].max(state.n_contrib[o]);
+                pixels[count] = (r * TS + c) as u16;
+                count += 1;
             }
         }
     }
-    let n_contrib: [f32x8; TILE_VECS] =
-        std::array::from_fn(|k| f32x8::from(<[f32; 8]>::try_from(&n_contrib[8 * k..8 * k + 8]).unwrap()));
+    let groups = count.div_ceil(8);
+    let (x0, y0) = ((tx * TILE) as f32 + 0.5, (ty * TILE) as f32 + 0.5);
+    let mut xs = [f32x8::ZERO; TILE_VECS];
+    let mut rows_of = [f32x8::ZERO; TILE_VECS];
+    let mut n_contrib = [f32x8::ZERO; TILE_VECS];
+    // Per group: the last list entry any lane needs, and its bounding box (columns, rows) inside the tile.
+    let mut group_max = [0usize; TILE_VECS];
+    let mut bounds = [[0f32; 4]; TILE_VECS];
+    for k in 0..groups {
+        let (mut x, mut row, mut n) = ([0f32; 8], [-1f32; 8], [0f32; 8]);
+        let mut b = [f32::MAX, f32::MIN, f32::MAX, f32::MIN];
+        for l in 0..8 {
+            let Some(&p) = pixels[..count].get(8 * k + l) else { continue };
+            let (r, c) = (p as usize / TS, p as usize % TS);
+            let nc = state.n_contrib[(ty as usize * TS + r) * width + tx as usize * TS + c];
+            (x[l], row[l], n[l]) = (x0 + c as f32, r as f32, nc as f32);
+            group_max[k] = group_max[k].max(nc as usize);
+            b = [b[0].min(x[l]), b[1].max(x[l]), b[2].min(r as f32), b[3].max(r as f32)];
+        }
+        (xs[k], rows_of[k], n_contrib[k], bounds[k]) = (f32x8::from(x), f32x8::from(row), f32x8::from(n), b);
+    }
 
-    let mut t = [f32x8::ONE; TILE_VECS];
-    let mut dt = [[f32x8::ZERO; TILE_VECS]; 6];
-    let mut dc = [[f32x8::ZERO; TILE_VECS]; 18];
-    let mut dd = [[f32x8::ZERO; TILE_VECS]; 6];
+    let zero = [f32x8::ZERO; 6];
+    let mut acc = [Acc { t: f32x8::ONE, dt: zero, dc: [f32x8::ZERO; 18], dd: zero }; TILE_VECS];
     let alpha_max = f32x8::splat(ALPHA_MAX);
     let half = f32x8::splat(0.5);
 
-    let max_n = row_max.iter().copied().max().unwrap_or(0) as usize;
+    let max_n = group_max[..groups].iter().copied().max().unwrap_or(0);
     for (j, &id) in ids.iter().enumerate().take(max_n) {
         let s = &state.splats[id as usize];
         let st = &tangents[id as usize];
+        // The forward pass composites a splat only on the rows of its bounding box (and its columns hold
+        // every pixel where it can reach α ≥ 1/255).
         let (r0, r1) = splat_rows(s, ty);
+        if r0 >= r1 {
+            continue;
+        }
+        let (r0f, r1f) = (r0 as f32, r1 as f32);
+        let (cx0, cx1) = (s.mean2d[0] - s.extent[0], s.mean2d[0] + s.extent[0]);
         let [mx, my] = s.mean2d;
         let [ca, cb, cc] = s.conic.map(f32x8::splat);
         let col = s.color.map(f32x8::splat);
@@ -254,45 +293,55 @@ fn tile_jacobians(
         let d_b = st.conic[1].map(f32x8::splat);
         let d_c = st.conic[2].map(f32x8::splat);
         let d_z = st.depth.map(f32x8::splat);
-        let d_col = st.color.map(|c| c.map(f32x8::splat));
+        // The colour moves with the translation only (the camera centre): columns 0..3.
+        let d_col: [[f32x8; 3]; 3] = std::array::from_fn(|ch| std::array::from_fn(|m| f32x8::splat(st.color[ch][m])));
         let entry = f32x8::splat(j as f32);
-        for r in r0..r1 {
-            if j as u32 >= row_max[r] {
+        let (row_lo, row_hi) = (f32x8::splat(r0f), f32x8::splat(r1f));
+        for k in 0..groups {
+            let b = bounds[k];
+            if j >= group_max[k] || b[3] < r0f || b[2] >= r1f || b[1] < cx0 || b[0] > cx1 {
                 continue;
             }
-            let dy = f32x8::splat((ty * TILE) as f32 + r as f32 + 0.5 - my);
-            for (h, x) in xs.iter().enumerate() {
-                let k = r * ROW_VECS + h;
-                let dx = *x - f32x8::splat(mx);
-                let (_, raw, alpha, counts) = splat_alpha_x8(s, dx, dy);
-                let ok = counts & entry.simd_lt(n_contrib[k]);
-                if !ok.any() {
-                    continue;
-                }
-                let a_eff = alpha & ok;
-                // dα = α·dpower where the clamp is inactive; the lanes that do not count give exact zeros.
-                let s_alpha = alpha & (ok & raw.simd_le(alpha_max));
-                // ∂power/∂mean = (a dx + b dy, c dy + b dx); ∂power/∂(a, b, c) = (−dx²/2, −dx dy, −dy²/2).
-                let p_mx = s_alpha * (ca * dx + cb * dy);
-                let p_my = s_alpha * (cc * dy + cb * dx);
-                let p_a = -(s_alpha * half * dx * dx);
-                let p_b = -(s_alpha * dx * dy);
-                let p_c = -(s_alpha * half * dy * dy);
-                let tk = t[k];
-                let w = a_eff * tk;
-                for m in 0..6 {
-                    let d_alpha = p_mx * d_mx[m] + p_my * d_my[m] + p_a * d_a[m] + p_b * d_b[m] + p_c * d_c[m];
-                    // u = d(α T) = T dα + α dT.
-                    let u = tk * d_alpha + a_eff * dt[m][k];
-                    for ch in 0..3 {
-                        dc[6 * ch + m][k] += w * d_col[ch][m] + col[ch] * u;
-                    }
-                    dd[m][k] += w * d_z[m] + z * u;
-                    // dT_{i+1} = dT_i (1 − α) − T dα = dT_i − u.
-                    dt[m][k] -= u;
-                }
-                t[k] = ok.select(tk * (f32x8::ONE - alpha), tk);
+            let dx = xs[k] - f32x8::splat(mx);
+            let dy = (rows_of[k] + f32x8::splat(y0)) - f32x8::splat(my);
+            let (_, raw, alpha, counts) = splat_alpha_x8(s, dx, dy);
+            let in_rows = rows_of[k].simd_ge(row_lo) & rows_of[k].simd_lt(row_hi);
+            let ok = counts & in_rows & entry.simd_lt(n_contrib[k]);
+            if !ok.any() {
+                continue;
             }
+            let a = &mut acc[k];
+            let a_eff = alpha & ok;
+            // dα = α·dpower where the clamp is inactive; the lanes that do not count give exact zeros.
+            let s_alpha = alpha & (ok & raw.simd_le(alpha_max));
+            // ∂power/∂mean = (a dx + b dy, c dy + b dx); ∂power/∂(a, b, c) = (−dx²/2, −dx dy, −dy²/2).
+            let p_mx = s_alpha * (ca * dx + cb * dy);
+            let p_my = s_alpha * (cc * dy + cb * dx);
+            let p_a = -(s_alpha * half * dx * dx);
+            let p_b = -(s_alpha * dx * dy);
+            let p_c = -(s_alpha * half * dy * dy);
+            let tk = a.t;
+            let w = a_eff * tk;
+            for m in 0..6 {
+                let d_alpha = p_mx * d_mx[m] + p_my * d_my[m] + p_a * d_a[m] + p_b * d_b[m] + p_c * d_c[m];
+                // u = d(α T) = T dα + α dT.
+                let u = tk * d_alpha + a_eff * a.dt[m];
+                if m < 3 {
+                    for ch in 0..3 {
+                        a.dc[6 * ch + m] += w * d_col[ch][m] + col[ch] * u;
+                    }
+                } else {
+                    for ch in 0..3 {
+                        a.dc[6 * ch + m] += col[ch] * u;
+                    }
+                }
+                if DEPTH {
+                    a.dd[m] += w * d_z[m] + z * u;
+                }
+                // dT_{i+1} = dT_i (1 − α) − T dα = dT_i − u.
+                a.dt[m] -= u;
+            }
+            a.t = ok.select(tk * (f32x8::ONE - alpha), tk);
         }
     }
 
@@ -300,16 +349,25 @@ fn tile_jacobians(
     out.ty = ty;
     out.cols = cols;
     out.rows = rows;
-    for k in 0..TILE_VECS {
-        let p = 8 * k;
+    for plane in out.color.iter_mut().chain(out.depth.iter_mut()).chain(out.occupancy.iter_mut()) {
+        plane.fill(0.0);
+    }
+    for (k, a) in acc.iter().enumerate().take(groups) {
+        let lanes = (count - 8 * k).min(8);
+        let group = &pixels[8 * k..8 * k + lanes];
         for m in 0..6 {
-            let dtm = dt[m][k];
+            let dtm = a.dt[m].to_array();
             for ch in 0..3 {
-                let v = dc[6 * ch + m][k] + f32x8::splat(bg[ch]) * dtm;
-                out.color[6 * ch + m][p..p + 8].copy_from_slice(&v.to_array());
+                let v = (a.dc[6 * ch + m] + f32x8::splat(bg[ch]) * a.dt[m]).to_array();
+                for (l, &p) in group.iter().enumerate() {
+                    out.color[6 * ch + m][p as usize] = v[l];
+                }
             }
-            out.depth[m][p..p + 8].copy_from_slice(&dd[m][k].to_array());
-            out.occupancy[m][p..p + 8].copy_from_slice(&(-dtm).to_array());
+            let dd = a.dd[m].to_array();
+            for (l, &p) in group.iter().enumerate() {
+                out.depth[m][p as usize] = dd[l];
+                out.occupancy[m][p as usize] = -dtm[l];
+            }
         }
     }
 }
@@ -317,11 +375,13 @@ fn tile_jacobians(
 /// Compute every tile's Jacobians (in parallel) and map each through `f`; the results come back in tile order
 /// (row-major tiles), so a fixed-order reduction of them does not depend on the thread count. With `mask`
 /// (`[H, W]`), only masked pixels are differentiated (the others are zero) and tiles without a masked pixel
-/// are not computed at all (`f` is not called for them, and their slot is `None`).
+/// are not computed at all (`f` is not called for them, and their slot is `None`). With `depth == false` the
+/// depth Jacobians are not computed (left zero), which saves about a sixth of the work.
 pub fn for_each_tile<R, F>(
     gaussians: &Gaussians,
     state: &RenderState,
     mask: Option<&[bool]>,
+    depth: bool,
     f: F,
 ) -> Result<Vec<Option<R>>>
 where
@@ -365,7 +425,11 @@ where
                         return None;
                     }
                 }
-                tile_jacobians(tx, ty, bins.tile(t), state, &tangents, mask, buf);
+                if depth {
+                    tile_jacobians::<true>(tx, ty, bins.tile(t), state, &tangents, mask, buf);
+                } else {
+                    tile_jacobians::<false>(tx, ty, bins.tile(t), state, &tangents, mask, buf);
+                }
                 Some(f(buf))
             },
         )
@@ -385,7 +449,7 @@ pub fn pose_jacobians(gaussians: &Gaussians, state: &RenderState) -> Result<Pose
     let n = state.camera.num_pixels();
     let width = state.camera.width as usize;
     type Pixel = (usize, [f32; 18], [f32; 6], [f32; 6]);
-    let tiles: Vec<Option<Vec<Pixel>>> = for_each_tile(gaussians, state, None, |tj| {
+    let tiles: Vec<Option<Vec<Pixel>>> = for_each_tile(gaussians, state, None, true, |tj| {
         let mut px = Vec::with_capacity(tj.rows * tj.cols);
         for r in 0..tj.rows {
             for c in 0..tj.cols {

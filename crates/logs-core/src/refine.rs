@@ -609,7 +609,8 @@ impl<'a> Objective<'a> {
         let width = self.level.camera.width as usize;
         let images = &eval.images;
         let brightness = self.optimize_brightness;
-        let tiles = for_each_tile(gaussians, &eval.state, Some(&self.mask), |tj| {
+        let depth = self.level.depth.is_some() && self.lambda_geo > 0.0;
+        let tiles = for_each_tile(gaussians, &eval.state, Some(&self.mask), depth, |tj| {
             let mut s = Sums { h: [[0.0; 8]; 8], g: [0.0; 8], cost: 0.0, wrr: 0.0, m: 0 };
             for r in 0..tj.rows {
                 for c in 0..tj.cols {

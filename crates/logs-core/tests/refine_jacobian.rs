@@ -199,7 +199,7 @@ fn mask_zeroes_only_outside_pixels_and_threads_do_not_matter() {
     let n = camera.num_pixels();
     let mask: Vec<bool> = (0..n).map(|o| (o * 7919) % 5 < 2 && o % camera.width as usize > 40).collect();
     let w = camera.width as usize;
-    let tiles = for_each_tile(&g, &state, Some(&mask), |tj| {
+    let tiles = for_each_tile(&g, &state, Some(&mask), true, |tj| {
         let mut px = vec![];
         for r in 0..tj.rows {
             for c in 0..tj.cols {
@@ -224,6 +224,26 @@ fn mask_zeroes_only_outside_pixels_and_threads_do_not_matter() {
         seen += mask[o] as usize;
     }
     assert_eq!(seen, mask.iter().filter(|&&m| m).count());
+    // Without depth: the same colour and occupancy Jacobians, zero depth Jacobians.
+    let no_depth = for_each_tile(&g, &state, Some(&mask), false, |tj| {
+        let mut px = vec![];
+        for r in 0..tj.rows {
+            for c in 0..tj.cols {
+                let p = r * 16 + c;
+                px.push((tj.image_index(r, c, w), tj.color(p, 2), tj.depth(p), tj.occupancy(p)));
+            }
+        }
+        px
+    })
+    .unwrap();
+    for (o, color, depth, occupancy) in no_depth.into_iter().flatten().flatten() {
+        let m = if mask[o] { 1.0 } else { 0.0 };
+        for k in 0..6 {
+            assert_eq!(color[k], m * full.color[18 * o + 12 + k]);
+            assert_eq!(occupancy[k], m * full.occupancy[6 * o + k]);
+            assert_eq!(depth[k], 0.0);
+        }
+    }
 
     let run = |threads: usize| {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
