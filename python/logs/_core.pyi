@@ -89,6 +89,9 @@ def synthetic_room(
 ) -> Gaussians: ...
 
 # Pose refinement (crates/logs-py/src/refine.rs over logs_core::refine and logs_core::jacobian).
+# (Imported here because this section is appended to the stub.)
+from typing import Any  # noqa: E402
+
 def refine_pose(
     gaussians: Gaussians,
     camera: Camera,
@@ -113,7 +116,7 @@ def refine_pose(
     min_step: float | None = None,
     initial_damping: float | None = None,
     background: tuple[float, float, float] | None = None,
-) -> dict[str, object]:
+) -> dict[str, Any]:
     """Keys: cam_from_world [4,4] (also "pose"), a, b, accepted, status, iterations, initial_cost, final_cost,
     mask_pixels, covariance [6,6] | None, history (list of dicts), seconds."""
     ...
