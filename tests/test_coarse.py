@@ -2,54 +2,23 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import replace
-from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
+from redkitchen_frames import AVAILABLE, MISSING_REASON, half_size_frame
 
 from logs.coarse import CoarseConfig, CoarseLocalizer
-from logs.datasets.base import Frame, Intrinsics
 from logs.errors import InputError
+from logs.evaluate import pose_errors
 from logs.features import Features
 from logs.retrieval import RetrievalIndex, build_retrieval_index
 from logs.sfm import SfmConfig, SparseModel, triangulate
 
-DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "7scenes-redkitchen"
 MAP_INDICES = [0, 20, 40, 60, 80, 100]
 QUERY_INDICES = [30, 50, 70]
 
-pytestmark = pytest.mark.skipif(
-    not (DATA / "frame-000000.pose.txt").exists(), reason=f"7-Scenes redkitchen data not found at {DATA}"
-)
-
-
-def half_size_frame(index: int, out_dir: Path) -> Frame:
-    """Frame ``index`` of redkitchen with its colour image resized to 320x240 into ``out_dir``."""
-    name = f"frame-{index:06d}"
-    world_from_cam = np.loadtxt(DATA / f"{name}.pose.txt")
-    u, _, vt = np.linalg.svd(world_from_cam[:3, :3])
-    world_from_cam[:3, :3] = u @ vt
-    world_from_cam[3] = [0, 0, 0, 1]
-    image = cv2.imread(str(DATA / f"{name}.color.jpg"))
-    path = out_dir / f"{name}.png"
-    cv2.imwrite(str(path), cv2.resize(image, (320, 240), interpolation=cv2.INTER_AREA))
-    return Frame(
-        name=name,
-        image_path=path,
-        intrinsics=Intrinsics(525.0, 525.0, 320.0, 240.0, 640, 480).scaled(0.5),
-        cam_from_world=np.linalg.inv(world_from_cam),
-    )
-
-
-def pose_errors(estimate: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
-    centers = [-p[:3, :3].T @ p[:3, 3] for p in (estimate, truth)]
-    r = estimate[:3, :3] @ truth[:3, :3].T
-    return float(np.linalg.norm(centers[0] - centers[1])), math.degrees(
-        math.acos(float(np.clip((np.trace(r) - 1) / 2, -1, 1)))
-    )
+pytestmark = pytest.mark.skipif(not AVAILABLE, reason=MISSING_REASON)
 
 
 @pytest.fixture(scope="module")

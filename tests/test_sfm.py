@@ -3,44 +3,21 @@
 from __future__ import annotations
 
 from dataclasses import replace
-from pathlib import Path
 
-import cv2
 import numpy as np
 import pycolmap
 import pytest
+from redkitchen_frames import AVAILABLE, MISSING_REASON, half_size_frame
 
-from logs.datasets.base import Frame, Intrinsics
+from logs.datasets.base import Frame
 from logs.errors import InputError
 from logs.features import FEATURES_FILE, load_features
 from logs.sfm import SfmConfig, load_sparse_model, read_depth, select_pairs, triangulate
 
-DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "7scenes-redkitchen"
 MAP_INDICES = [0, 20, 40, 60, 80, 100]
 CONFIG = SfmConfig(progress=False)
 
-pytestmark = pytest.mark.skipif(
-    not (DATA / "frame-000000.pose.txt").exists(), reason=f"7-Scenes redkitchen data not found at {DATA}"
-)
-
-
-def half_size_frame(index: int, out_dir: Path) -> Frame:
-    """Frame ``index`` of redkitchen with its colour image resized to 320x240 into ``out_dir``."""
-    name = f"frame-{index:06d}"
-    world_from_cam = np.loadtxt(DATA / f"{name}.pose.txt")
-    u, _, vt = np.linalg.svd(world_from_cam[:3, :3])
-    world_from_cam[:3, :3] = u @ vt
-    world_from_cam[3] = [0, 0, 0, 1]
-    image = cv2.imread(str(DATA / f"{name}.color.jpg"))
-    path = out_dir / f"{name}.png"
-    cv2.imwrite(str(path), cv2.resize(image, (320, 240), interpolation=cv2.INTER_AREA))
-    return Frame(
-        name=name,
-        image_path=path,
-        intrinsics=Intrinsics(525.0, 525.0, 320.0, 240.0, 640, 480).scaled(0.5),
-        cam_from_world=np.linalg.inv(world_from_cam),
-        depth_path=DATA / f"{name}.depth.png",
-    )
+pytestmark = pytest.mark.skipif(not AVAILABLE, reason=MISSING_REASON)
 
 
 @pytest.fixture(scope="module")

@@ -137,7 +137,7 @@ fn gaussian_tangents(gaussians: &Gaussians, i: usize, view: &View<f32>, state: &
 
 /// Per-splat pose tangents, `[N]` index-aligned with the Gaussians (zeros for culled splats).
 pub fn splat_tangents(gaussians: &Gaussians, state: &RenderState) -> Result<Vec<SplatTangents>> {
-    check(gaussians, state)?;
+    crate::grad::check_gaussians(gaussians, state)?;
     let view = View::<f32>::new(&state.camera, &state.cam_from_world);
     Ok((0..gaussians.len())
         .into_par_iter()
@@ -150,17 +150,6 @@ pub fn splat_tangents(gaussians: &Gaussians, state: &RenderState) -> Result<Vec<
             }
         })
         .collect())
-}
-
-fn check(gaussians: &Gaussians, state: &RenderState) -> Result<()> {
-    if gaussians.len() != state.splats.len() {
-        return Err(input_error!(
-            "the render state was made from {} Gaussians, not {}",
-            state.splats.len(),
-            gaussians.len()
-        ));
-    }
-    Ok(())
 }
 
 /// The Jacobians of one tile's pixels, planar (component-major): tile pixel `p = r·16 + c` (row `r`, column
@@ -388,7 +377,7 @@ where
     R: Send,
     F: Fn(&TileJacobians) -> R + Sync,
 {
-    check(gaussians, state)?;
+    crate::grad::check_gaussians(gaussians, state)?;
     let n = state.camera.num_pixels();
     if let Some(m) = mask {
         if m.len() != n {

@@ -27,7 +27,8 @@ fn check_cotangents(state: &RenderState, cot: &ImageCotangents) -> Result<()> {
     Ok(())
 }
 
-fn check_gaussians(gaussians: &Gaussians, state: &RenderState) -> Result<()> {
+/// The render state must come from these Gaussians (same count; the state holds one splat per Gaussian).
+pub(crate) fn check_gaussians(gaussians: &Gaussians, state: &RenderState) -> Result<()> {
     if gaussians.len() != state.splats.len() {
         return Err(input_error!(
             "the render state was made from {} Gaussians, not {}",
