@@ -49,7 +49,9 @@ def ground_truth_map(count: int = 300_000, seed: int = 0) -> _core.Gaussians:
     """The room's Gaussians, sampled on the walls seen from five points of the trajectory with a camera wider
     than the dataset's, so every view is covered densely."""
     wide = _core.Camera(160.0, 160.0, 200.0, 150.0, 400, 300)
-    parts = [_core.synthetic_room(count // 5, 3, wide, pose, seed=seed + k) for k, pose in enumerate(trajectory(5))]
+    parts = [
+        _core.synthetic_room(count // 5, 3, wide, pose, seed=seed + k) for k, pose in enumerate(trajectory(5))
+    ]
     arrays = {
         name: np.concatenate([getattr(g, name) for g in parts])
         for name in ("means", "log_scales", "quats", "raw_opacities", "sh")
