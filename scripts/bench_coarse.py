@@ -20,6 +20,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+
 from logs.coarse import CoarseConfig, CoarseLocalizer
 from logs.datasets import load_dataset
 from logs.retrieval import build_retrieval_index

@@ -1,6 +1,6 @@
 """Measure `logs map` on the shared real data (not a test): wall time, iterations/s, Gaussian count, PSNR.
 
-    python scripts/bench_mapping.py redkitchen-50 redkitchen-10 fern [--iterations N] [--downscale S]
+python scripts/bench_mapping.py redkitchen-50 redkitchen-10 fern [--iterations N] [--downscale S]
 """
 
 from __future__ import annotations
