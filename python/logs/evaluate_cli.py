@@ -467,15 +467,35 @@ def _non_negative_int(text: str) -> int:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.formatter_class = argparse.RawDescriptionHelpFormatter  # keep the module docstring's layout
     parser.add_argument(
-        "poses", type=Path, metavar="POSES.txt", help="estimated poses (name qw qx qy qz tx ty tz)"
+        "poses",
+        type=Path,
+        nargs="?",
+        metavar="POSES.txt",
+        help="estimated poses (name qw qx qy qz tx ty tz); not used by --protocol perturb",
     )
     parser.add_argument(
         "--gt",
         type=Path,
-        required=True,
         metavar="PATH",
         help="ground truth: a pose file, or a dataset directory (then --format is required)",
     )
+    parser.add_argument(
+        "--protocol",
+        choices=("poses", "perturb"),
+        default="poses",
+        help="poses: evaluate POSES.txt (default); perturb: the LLFF/Mip-NeRF 360 pose-recovery protocol on "
+        "--map (refine from the true poses perturbed by --preset, success at < 0.05 units and < 5 deg)",
+    )
+    parser.add_argument(
+        "--preset",
+        choices=("small", "medium"),
+        action="append",
+        help="perturbation level(s) (both by default)",
+    )
+    parser.add_argument(
+        "--refiner", choices=("gauss-newton", "adam"), action="append", help="refiner(s) (both by default)"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="perturbation seed (perturb protocol)")
     parser.add_argument(
         "--format", dest="dataset_format", metavar="F", help="dataset format of a --gt directory"
     )
@@ -517,6 +537,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.protocol == "perturb":
+        return _run_perturb(args)
+    if args.poses is None or args.gt is None:
+        raise InputError("evaluating a pose file needs POSES.txt and --gt")
     # Read and check everything first; write nothing until the evaluation succeeded.
     for flag, path in (("--csv", args.csv), ("--json", args.json), ("--markdown", args.markdown)):
         if path is not None and not Path(path).parent.is_dir():
@@ -683,3 +707,39 @@ __all__ = [
     "summary_dict",
     "summary_markdown",
 ]
+
+
+def _run_perturb(args: argparse.Namespace) -> int:
+    """The pose-recovery protocol: one table row per (preset, refiner), success rates and median errors."""
+    from logs.protocol import pose_recovery
+
+    if args.map is None:
+        raise InputError("--protocol perturb needs --map MAP_DIR")
+    rows = [
+        "| preset | refiner | queries | success start | success refined | median t (units) | "
+        "median r (°) | median s/query |",
+        "|---|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    summary = {}
+    for preset in args.preset or ["small", "medium"]:
+        for refiner in args.refiner or ["gauss-newton", "adam"]:
+            run = pose_recovery(args.map, preset=preset, refiner=refiner, seed=args.seed)
+            r = run.result
+            rows.append(
+                f"| {preset} | {refiner} | {r.num_queries} | {100 * run.success_start:.1f} % | "
+                f"{100 * run.success:.1f} % | {r.median_translation_m:.4f} | {r.median_rotation_deg:.3f} | "
+                f"{run.median_seconds:.2f} |"
+            )
+            summary[f"{preset}/{refiner}"] = {
+                "success": run.success,
+                "success_start": run.success_start,
+                "median_seconds": run.median_seconds,
+                **r.to_dict(),
+            }
+    markdown = "\n".join(rows) + "\n"
+    sys.stdout.write(markdown)
+    if args.markdown is not None:
+        write_text_atomic(args.markdown, markdown)
+    if args.json is not None:
+        write_text_atomic(args.json, json.dumps(summary, indent=2, allow_nan=False) + "\n")
+    return 0

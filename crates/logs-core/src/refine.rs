@@ -41,7 +41,8 @@
 //!   area-averaged to that size; keypoints and the `M_fea` radius scale along), best-iterate tracking (each
 //!   level continues from, and the result is, the lowest-cost iterate evaluated), and accept/reject: at full
 //!   resolution the initial `(T₀, 0, 0)` and the refined `(T, a, b)` are compared on one common mask
-//!   `(M_grad ∪ M_fea) ∩ M_occ(T₀) ∩ M_occ(T)`; the refined pose is returned (`accepted`) only when its cost there
+//!   `(M_grad ∪ M_fea) ∩ M_occ(T₀) ∩ M_occ(T)`, which must keep at least half of the initial mask; the refined
+//!   pose is returned (`accepted`) only when its cost there
 //!   is lower, otherwise the initial pose with `a = b = 0`. `initial_cost` / `final_cost` are those two costs.
 //!   A coarse level is a biased objective when the map's Gaussians are much smaller than its pixels (rendering
 //!   a tiny Gaussian at low resolution, with the 0.3 px² dilation, is not the box filter of rendering it at full
@@ -933,7 +934,10 @@ pub fn refine(
     if judge.count > 0 {
         result.initial_cost = judge.cost(&init_images, 0.0, 0.0);
         result.final_cost = judge.cost(&last.best.images, last.best.a, last.best.b);
-        result.accepted = result.final_cost < result.initial_cost;
+        // A pose that kept less than half of the initial mask in view moved off the map: its cost on the few
+        // pixels left says nothing, so it is rejected.
+        let kept_in_view = 2 * judge.count >= init_objective.count;
+        result.accepted = kept_in_view && result.final_cost < result.initial_cost;
     }
     if result.accepted {
         result.cam_from_world = last.best.pose;
