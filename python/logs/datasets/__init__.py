@@ -30,6 +30,7 @@ from .mipnerf360 import load_mipnerf360
 from .nerfstudio import load_nerfstudio
 from .sevenscenes import load_sevenscenes
 from .split import select_split
+from .unposed import load_unposed
 
 READERS: dict[str, Callable[..., Dataset]] = {
     "7scenes": load_sevenscenes,
@@ -38,6 +39,7 @@ READERS: dict[str, Callable[..., Dataset]] = {
     "mipnerf360": load_mipnerf360,
     "colmap": load_colmap,
     "nerfstudio": load_nerfstudio,
+    "images": load_unposed,  # a plain folder without poses: incremental SfM first
 }
 FORMATS = tuple(READERS)
 
@@ -65,6 +67,7 @@ __all__ = [
     "Frame",
     "Intrinsics",
     "load_cambridge",
+    "load_unposed",
     "load_colmap",
     "load_dataset",
     "load_depth",

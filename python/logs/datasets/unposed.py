@@ -1,0 +1,60 @@
+"""A plain folder of images without poses: pycolmap's incremental SfM estimates the poses and the camera first.
+
+`load_unposed(root)` runs SIFT extraction, exhaustive matching and incremental mapping (pycolmap, one shared
+camera) into `<root>/.logs_cache/sfm/` unless a model is already there, keeps the largest reconstruction, and
+reads it through the COLMAP reader (undistorting to pinhole where the estimated camera has distortion). Poses
+are then in COLMAP's arbitrary scale and frame; images COLMAP could not register are left out (and listed in
+`Dataset.extra["unregistered"]`). No official split: every 8th image (by name) is a test image.
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pycolmap
+
+from ..errors import DatasetError
+from .base import Dataset
+from .colmap import load_colmap
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
+
+
+def load_unposed(root: Path, *, cache_dir: Path | None = None, test_every: int | None = 8) -> Dataset:
+    root = Path(root)
+    if not root.is_dir():
+        raise FileNotFoundError(f"{root}: image folder not found")
+    names = sorted(p.name for p in root.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    if len(names) < 2:
+        raise DatasetError(
+            f"{root}: needs at least 2 images ({', '.join(IMAGE_SUFFIXES)}), found {len(names)}"
+        )
+    cache = Path(cache_dir) if cache_dir is not None else root / ".logs_cache" / "sfm"
+    model_dir = cache / "sparse"
+    if not (model_dir / "images.bin").is_file():
+        work = cache.with_name(cache.name + ".partial")
+        shutil.rmtree(work, ignore_errors=True)
+        work.mkdir(parents=True)
+        database = work / "database.db"
+        pycolmap.extract_features(database, root, image_names=names, camera_mode=pycolmap.CameraMode.SINGLE)
+        pycolmap.match_exhaustive(database)
+        reconstructions = pycolmap.incremental_mapping(database, root, work / "models")
+        if not reconstructions:
+            raise DatasetError(
+                f"{root}: COLMAP could not register the images (too little overlap or texture)"
+            )
+        best = max(reconstructions.values(), key=lambda r: r.num_reg_images())
+        (work / "sparse").mkdir()
+        best.write(work / "sparse")
+        shutil.rmtree(cache, ignore_errors=True)
+        work.rename(cache)
+    dataset = load_colmap(
+        cache, model_dir=model_dir, images_dir=root, cache_dir=cache / "undistorted", test_every=test_every
+    )
+    registered = {f.image_path.name for f in dataset.frames}
+    dataset.format = "unposed"
+    dataset.extra["unregistered"] = [
+        n for n in names if n not in registered and Path(n).stem not in {f.name for f in dataset.frames}
+    ]
+    return dataset
