@@ -338,7 +338,9 @@ def build_map(
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("path", type=Path, help="dataset root")
-    parser.add_argument("--format", required=True, help="7scenes|cambridge|llff|mipnerf360|colmap|nerfstudio")
+    parser.add_argument(
+        "--format", required=True, help="7scenes|cambridge|llff|mipnerf360|colmap|nerfstudio|images (unposed)"
+    )
     parser.add_argument("--out", type=Path, required=True, help="map directory to write")
     group = parser.add_mutually_exclusive_group()
     group.add_argument("--train-list", type=Path, help="file with one mapping image name per line")
