@@ -81,6 +81,17 @@ PRESETS: dict[str, MapConfig] = {
     "full": MapConfig(iterations=30000, downscale=1.0, checkpoint_every=2000),
 }
 
+# What `--preset` defaults to for each dataset format: resolution and depth suited to its images.
+FORMAT_PRESETS: dict[str, MapConfig] = {
+    "7scenes": MapConfig(downscale=2.0, depth="sensor"),  # 640x480 RGB-D
+    "cambridge": MapConfig(downscale=4.0, depth="none"),  # 1920x1080 RGB
+    "llff": MapConfig(downscale=1.0, depth="none"),  # images_8 are already ~500x380
+    "mipnerf360": MapConfig(downscale=1.0, depth="none"),  # images_4 / images_8
+    "colmap": MapConfig(downscale=2.0, depth="none"),
+    "nerfstudio": MapConfig(downscale=2.0, depth="sensor"),  # depth is used where the frames have it
+    "images": MapConfig(downscale=2.0, depth="none"),
+}
+
 
 def initial_gaussians(model: SparseModel, sh_degree: int) -> _core.Gaussians:
     """One Gaussian per SfM point (3DGS initialisation)."""
@@ -346,7 +357,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--train-list", type=Path, help="file with one mapping image name per line")
     group.add_argument("--train-every", type=int, help="map with every N-th image")
     group.add_argument("--train-count", type=int, help="map with N evenly spaced images")
-    parser.add_argument("--preset", choices=sorted(PRESETS), default="default")
+    parser.add_argument(
+        "--preset",
+        choices=sorted(PRESETS),
+        help="fast | default | full (default: the dataset format's own preset)",
+    )
     parser.add_argument("--iterations", type=int, help="training iterations (preset's default otherwise)")
     parser.add_argument("--downscale", type=float, help="train on images downscaled by this factor (>= 1)")
     parser.add_argument("--depth", help="sensor | none | DIR of depth priors (default: sensor)")
@@ -360,7 +375,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    base = PRESETS[args.preset]
+    base = PRESETS[args.preset] if args.preset else FORMAT_PRESETS.get(args.format, PRESETS["default"])
     config = MapConfig(
         iterations=args.iterations or base.iterations,
         downscale=args.downscale or base.downscale,
