@@ -431,4 +431,4 @@ def test_load_dataset_errors(tmp_path: Path) -> None:
         load_dataset(tmp_path, "llff", scale=2)
     with pytest.raises(DatasetError, match="not a 7-Scenes scene"):
         load_dataset(tmp_path, "7scenes")
-    assert FORMATS == ("7scenes", "cambridge", "llff", "mipnerf360", "colmap", "nerfstudio")
+    assert FORMATS == ("7scenes", "cambridge", "llff", "mipnerf360", "colmap", "nerfstudio", "images")

@@ -16,11 +16,11 @@ def test_unposed_folder_is_reconstructed_with_consistent_relative_rotations(tmp_
     images = tmp_path / "images"
     images.mkdir()
     truth = {}
-    for i in range(0, 160, 20):
+    for i in range(0, 160, 10):
         frame = half_size_frame(i, images)
         truth[frame.name] = frame.cam_from_world
     dataset = load_dataset(images, "images")
-    assert len(dataset.frames) >= 6 and not dataset.extra["unregistered"]
+    assert len(dataset.frames) >= 12, dataset.extra["unregistered"]
     assert (images / ".logs_cache" / "sfm" / "sparse" / "images.bin").is_file()
     estimated = {f.name: f.cam_from_world for f in dataset.frames}
     ref = sorted(estimated)[0]

@@ -37,9 +37,24 @@ def load_unposed(root: Path, *, cache_dir: Path | None = None, test_every: int |
         shutil.rmtree(work, ignore_errors=True)
         work.mkdir(parents=True)
         database = work / "database.db"
-        pycolmap.extract_features(database, root, image_names=names, camera_mode=pycolmap.CameraMode.SINGLE)
-        pycolmap.match_exhaustive(database)
-        reconstructions = pycolmap.incremental_mapping(database, root, work / "models")
+        # One thread and a fixed seed: COLMAP's multi-threaded runs register different images from run to run.
+        pycolmap.set_random_seed(0)
+        extraction = pycolmap.FeatureExtractionOptions()
+        extraction.num_threads = 1
+        pycolmap.extract_features(
+            database,
+            root,
+            image_names=names,
+            camera_mode=pycolmap.CameraMode.SINGLE,
+            extraction_options=extraction,
+        )
+        matching = pycolmap.FeatureMatchingOptions()
+        matching.num_threads = 1
+        pycolmap.match_exhaustive(database, matching_options=matching)
+        mapping = pycolmap.IncrementalPipelineOptions()
+        mapping.num_threads = 1
+        mapping.random_seed = 0
+        reconstructions = pycolmap.incremental_mapping(database, root, work / "models", options=mapping)
         if not reconstructions:
             raise DatasetError(
                 f"{root}: COLMAP could not register the images (too little overlap or texture)"
