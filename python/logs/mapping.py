@@ -25,6 +25,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 from tqdm import tqdm
@@ -148,7 +149,6 @@ def _load_prior(folder: Path, frame: Frame, downscale: float, intrinsics: Intrin
                     raise InputError(
                         f"{candidate}: a depth prior must be a 2-D array, got shape {prior.shape}"
                     )
-                import cv2
 
                 prior = cv2.resize(
                     prior, (intrinsics.width, intrinsics.height), interpolation=cv2.INTER_NEAREST
@@ -320,7 +320,7 @@ def build_map(
     info = MapInfo(
         dataset_path=str(Path(dataset_path).resolve()),
         dataset_format=fmt,
-        dataset_options={k: v for k, v in dataset_options.items()},
+        dataset_options=dict(dataset_options),
         mapping=[
             MappingView(v.frame.name, v.frame.intrinsics, v.frame.cam_from_world.tolist()) for v in views
         ],
