@@ -99,3 +99,24 @@ def test_resume_continues_from_the_checkpoint(tmp_path, monkeypatch):
     assert info.quality["psnr_mapping_initial"] is None, (
         "a resumed run starts from the checkpoint, not the SfM init"
     )
+
+
+def test_depth_priors_are_read_from_a_folder_and_resized(tmp_path):
+    if not REDKITCHEN.is_dir():
+        pytest.skip(f"real test data missing: {REDKITCHEN}")
+    from logs.datasets import load_dataset
+    from logs.errors import InputError
+    from logs.mapping import load_views
+
+    frames = load_dataset(REDKITCHEN, "7scenes").frames[:2]
+    priors = tmp_path / "priors"
+    priors.mkdir()
+    np.save(priors / f"{frames[0].name}.npy", np.full((48, 64), 3.0, np.float32))
+    np.save(priors / f"{frames[1].name}.npy", np.zeros((4, 4, 4), np.float32))
+    views = load_views(frames[:1], MapConfig(depth=str(priors), downscale=8))
+    assert views[0].prior.shape == (60, 80) and np.allclose(views[0].prior, 3.0)
+    assert views[0].depth is None, "with a prior folder the sensor depth is not used"
+    with pytest.raises(InputError, match="2-D"):
+        load_views(frames[1:2], MapConfig(depth=str(priors), downscale=8))
+    with pytest.raises(FileNotFoundError, match="no depth prior"):
+        load_views(load_dataset(REDKITCHEN, "7scenes").frames[2:3], MapConfig(depth=str(priors), downscale=8))
