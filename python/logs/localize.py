@@ -25,8 +25,9 @@ from tqdm import tqdm
 from logs import _core
 from logs.coarse import CoarseConfig, CoarseLocalizer, CoarseResult
 from logs.datasets import load_dataset, select_split
+from logs.datasets._common import list_images
 from logs.datasets.base import Frame, Intrinsics
-from logs.datasets.images import load_depth, load_rgb, strip_image_suffix
+from logs.datasets.images import IMAGE_SUFFIXES, load_color, load_depth, strip_image_suffix
 from logs.datasets.split import read_name_list
 from logs.errors import InputError
 from logs.features import read_grey
@@ -35,7 +36,6 @@ from logs.mapping import camera_of
 from logs.poses import write_poses
 
 REFINERS = ("gauss-newton", "adam")
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
 
 
 @dataclass
@@ -114,14 +114,7 @@ class Localizer:
         return QueryResult(frame.name, "ok", None, pose, coarse, refinement, timings)
 
     def _refine(self, frame: Frame, coarse: CoarseResult) -> dict:
-        color = load_rgb(frame.image_path, self.downscale)
-        intrinsics = (
-            frame.intrinsics.scaled(1.0 / self.downscale) if self.downscale != 1.0 else frame.intrinsics
-        )
-        if (intrinsics.width, intrinsics.height) != (color.shape[1], color.shape[0]):
-            intrinsics = Intrinsics(
-                intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy, color.shape[1], color.shape[0]
-            )
+        color, intrinsics = load_color(frame, self.downscale)
         depth = None
         if self.config.use_depth:
             if frame.depth_path is None:
@@ -170,7 +163,7 @@ def query_frames_from_images(folder: Path, intrinsics_text: str) -> list[Frame]:
     except ValueError as err:
         raise InputError(f'--intrinsics must be "fx fy cx cy", got {intrinsics_text!r}') from err
     frames = []
-    for path in sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES):
+    for path in list_images(folder):
         h, w = read_grey(path).shape
         frames.append(Frame(path.stem, path, Intrinsics(fx, fy, cx, cy, w, h), np.eye(4)))
     if not frames:

@@ -16,8 +16,7 @@ import numpy as np
 
 from logs import _core
 from logs.datasets import load_dataset
-from logs.datasets.base import Intrinsics
-from logs.datasets.images import load_rgb
+from logs.datasets.images import load_color
 from logs.errors import InputError
 from logs.evaluate import LLFF_SUCCESS_THRESHOLDS, EvalResult, evaluate, success_rate
 from logs.mapdir import GAUSSIANS, MapInfo
@@ -63,9 +62,7 @@ def pose_recovery(
     truth, starts, estimates, records, seconds = {}, {}, {}, [], []
     for name, delta in zip(names, deltas, strict=True):
         frame = by_name[name]
-        color = load_rgb(frame.image_path, downscale)
-        i = frame.intrinsics.scaled(1.0 / downscale) if downscale != 1.0 else frame.intrinsics
-        i = Intrinsics(i.fx, i.fy, i.cx, i.cy, color.shape[1], color.shape[0])
+        color, i = load_color(frame, downscale)
         start = apply_perturbation(frame.cam_from_world, delta)
         t0 = time.perf_counter()
         out = dict(

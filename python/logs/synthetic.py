@@ -16,6 +16,7 @@ import numpy as np
 
 from logs import _core
 from logs.datasets.base import Intrinsics
+from logs.mapping import camera_of
 
 SH_C0 = 0.28209479177387814
 DEMO_INTRINSICS = Intrinsics(fx=260.0, fy=260.0, cx=160.0, cy=120.0, width=320, height=240)
@@ -71,7 +72,7 @@ def write_dataset(root: Path, num_mapping: int = 12, seed: int = 0, count: int =
     root.mkdir(parents=True, exist_ok=True)
     gt = ground_truth_map(count, seed)
     intr = DEMO_INTRINSICS
-    camera = _core.Camera(intr.fx, intr.fy, intr.cx, intr.cy, intr.width, intr.height)
+    camera = camera_of(intr)
     poses = trajectory(2 * num_mapping - 1)
     for k, pose in enumerate(poses):
         out = _core.render(gt, camera, pose, background=(0.5, 0.5, 0.5))

@@ -116,12 +116,9 @@ def load_depth(path: Path, depth_scale: float, downscale: float = 1.0) -> np.nda
     return np.ascontiguousarray(depth, dtype=np.float32)
 
 
-def load_frame(frame: Frame, downscale: float = 1.0) -> tuple[np.ndarray, np.ndarray | None, Intrinsics]:
-    """(rgb [H, W, 3], depth [H, W] metres or None, intrinsics of the returned images) of one frame."""
+def load_color(frame: Frame, downscale: float = 1.0) -> tuple[np.ndarray, Intrinsics]:
+    """(rgb [H, W, 3], intrinsics of the returned image) of one frame, downscaled by `downscale`."""
     rgb = load_rgb(frame.image_path, downscale)
-    depth = None
-    if frame.depth_path is not None:
-        depth = load_depth(frame.depth_path, frame.depth_scale, downscale)
     intrinsics = frame.intrinsics
     height, width = rgb.shape[:2]
     if (width, height) != (intrinsics.width, intrinsics.height):
@@ -131,4 +128,13 @@ def load_frame(frame: Frame, downscale: float = 1.0) -> tuple[np.ndarray, np.nda
                 f"{frame.image_path}: image is {width}x{height} after downscale but the intrinsics say "
                 f"{intrinsics.width}x{intrinsics.height}"
             )
+    return rgb, intrinsics
+
+
+def load_frame(frame: Frame, downscale: float = 1.0) -> tuple[np.ndarray, np.ndarray | None, Intrinsics]:
+    """(rgb [H, W, 3], depth [H, W] metres or None, intrinsics of the returned images) of one frame."""
+    rgb, intrinsics = load_color(frame, downscale)
+    depth = None
+    if frame.depth_path is not None:
+        depth = load_depth(frame.depth_path, frame.depth_scale, downscale)
     return rgb, depth, intrinsics

@@ -15,17 +15,17 @@ from pathlib import Path
 import pycolmap
 
 from ..errors import DatasetError
+from ._common import list_images
 from .base import Dataset
 from .colmap import load_colmap
-
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
+from .images import IMAGE_SUFFIXES
 
 
 def load_unposed(root: Path, *, cache_dir: Path | None = None, test_every: int | None = 8) -> Dataset:
     root = Path(root)
     if not root.is_dir():
         raise FileNotFoundError(f"{root}: image folder not found")
-    names = sorted(p.name for p in root.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    names = [p.name for p in list_images(root)]
     if len(names) < 2:
         raise DatasetError(
             f"{root}: needs at least 2 images ({', '.join(IMAGE_SUFFIXES)}), found {len(names)}"
