@@ -268,8 +268,7 @@ impl Trainer {
         let (images, state) = render(&self.gaussians, &p.camera, &p.cam_from_world, &settings);
         let lambda = self.config.lambda_pearson as f32;
         let mut v_depth = vec![0.0f32; w * h];
-        pearson_depth(w, h, &images.depth, &p.depth_prior, Grad::Set(&mut v_depth))?;
-        v_depth.iter_mut().for_each(|v| *v *= lambda);
+        pearson_depth(w, h, &images.depth, &p.depth_prior, Grad::Add(&mut v_depth, lambda))?;
         let v_color = vec![0.0f32; 3 * w * h];
         let cot = ImageCotangents { v_color: &v_color, v_depth: Some(&v_depth), v_occupancy: None };
         Ok(Some(backward(&self.gaussians, &state, &cot)?.0))
