@@ -33,7 +33,7 @@ from tqdm import tqdm
 from logs import _core
 from logs.datasets import load_dataset, select_split
 from logs.datasets.base import Frame, Intrinsics
-from logs.datasets.images import load_depth, load_frame
+from logs.datasets.images import load_color, load_depth, load_frame
 from logs.errors import InputError
 from logs.mapdir import GAUSSIANS, MapInfo, MappingView, write_json_atomic
 from logs.retrieval import build_retrieval_index
@@ -131,9 +131,10 @@ def load_views(frames: list[Frame], config: MapConfig) -> list[LoadedView]:
     if prior_dir is not None and not prior_dir.is_dir():
         raise FileNotFoundError(f"{prior_dir}: depth-prior directory not found")
     for frame in tqdm(frames, desc="load images", unit="img", leave=False):
-        color, depth, intrinsics = load_frame(frame, config.downscale)
-        if config.depth != "sensor":
-            depth = None
+        if config.depth == "sensor":
+            color, depth, intrinsics = load_frame(frame, config.downscale)
+        else:  # no sensor depth wanted: do not read it
+            (color, intrinsics), depth = load_color(frame, config.downscale), None
         prior = _load_prior(prior_dir, frame, config.downscale, intrinsics) if prior_dir else None
         views.append(LoadedView(frame, intrinsics, color, depth, prior))
     return views
