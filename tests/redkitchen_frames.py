@@ -16,7 +16,7 @@ MISSING_REASON = f"7-Scenes redkitchen data not found at {DATA}"
 
 def half_size_frame(index: int, out_dir: Path) -> Frame:
     """Frame ``index`` of redkitchen with its colour image resized to 320x240 into ``out_dir`` (the depth
-    stays at full size, as `logs.sfm.read_depth` expects)."""
+    stays as stored, with its own camera's intrinsics, as the 7-Scenes reader gives it)."""
     name = f"frame-{index:06d}"
     world_from_cam = np.loadtxt(DATA / f"{name}.pose.txt")
     u, _, vt = np.linalg.svd(world_from_cam[:3, :3])
@@ -31,4 +31,5 @@ def half_size_frame(index: int, out_dir: Path) -> Frame:
         intrinsics=Intrinsics(525.0, 525.0, 320.0, 240.0, 640, 480).scaled(0.5),
         cam_from_world=np.linalg.inv(world_from_cam),
         depth_path=DATA / f"{name}.depth.png",
+        depth_intrinsics=Intrinsics(585.0, 585.0, 320.0, 240.0, 640, 480),
     )

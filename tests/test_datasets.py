@@ -118,6 +118,21 @@ def test_sevenscenes_official_layout_and_split(tmp_path: Path) -> None:
         load_dataset(tmp_path, "7scenes")
 
 
+def test_sevenscenes_depth_camera_intrinsics(tmp_path: Path) -> None:
+    write_sevenscenes_frame(tmp_path, 0, random_poses(1)[0], "png", noise=0.0)
+    nominal = load_dataset(tmp_path, "7scenes")  # no camera-intrinsics.txt: the nominal depth camera
+    assert nominal.frames[0].depth_intrinsics == Intrinsics(585.0, 585.0, 320.0, 240.0, W, H)
+    np.savetxt(tmp_path / "camera-intrinsics.txt", [[580.0, 0, 319.0], [0, 581.0, 241.0], [0, 0, 1]])
+    ds = load_dataset(tmp_path, "7scenes")
+    assert ds.frames[0].depth_intrinsics == Intrinsics(580.0, 581.0, 319.0, 241.0, W, H)
+    assert ds.extra["depth_intrinsics"] == [580.0, 581.0, 319.0, 241.0]
+    given = load_dataset(tmp_path, "7scenes", depth_intrinsics=(525.0, 525.0, 320.0, 240.0))
+    assert given.frames[0].depth_intrinsics == given.frames[0].intrinsics  # registered already
+    (tmp_path / "camera-intrinsics.txt").write_text("585 0 320\n0 585\n")
+    with pytest.raises(DatasetError, match=r"camera-intrinsics.txt.*3x3"):
+        load_dataset(tmp_path, "7scenes")
+
+
 def test_sevenscenes_bad_pose_file(tmp_path: Path) -> None:
     write_sevenscenes_frame(tmp_path, 0, random_poses(1)[0], "png", noise=0.0)
     (tmp_path / "frame-000000.pose.txt").write_text("1 0 0\n0 1 0\n")

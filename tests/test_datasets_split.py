@@ -9,8 +9,15 @@ import numpy as np
 import pytest
 
 from logs.datasets import Dataset, Frame, Intrinsics, select_split
-from logs.datasets.images import load_depth, load_frame, load_rgb, strip_image_suffix
-from logs.errors import InputError
+from logs.datasets.images import (
+    load_depth,
+    load_frame,
+    load_frame_depth,
+    load_rgb,
+    register_depth,
+    strip_image_suffix,
+)
+from logs.errors import DatasetError, InputError
 
 INTR = Intrinsics(10.0, 10.0, 4.0, 3.0, 8, 6)
 
@@ -124,3 +131,44 @@ def test_load_rgb_and_depth(tmp_path: Path) -> None:
     assert rgb.shape == (3, 4, 3) and depth.shape == (3, 4) and intr == INTR.scaled(0.5)
     with pytest.raises(FileNotFoundError, match="nope.png"):
         load_rgb(tmp_path / "nope.png")
+
+
+def step_depth(intr: Intrinsics) -> np.ndarray:
+    """Depth a camera with `intr` sees of two fronto-parallel planes, split by the ray direction x/z = 0.2:
+    1 m to the left of it, 2 m to the right (z depends on the ray only, so every camera sharing the optical
+    centre sees the same depth along a ray)."""
+    x = (np.arange(intr.width) + 0.5 - intr.cx) / intr.fx
+    row = np.where(x < 0.2, 1.0, 2.0).astype(np.float32)
+    return np.repeat(row[None, :], intr.height, axis=0)
+
+
+def test_register_depth_resamples_onto_the_colour_grid(tmp_path: Path) -> None:
+    color = Intrinsics(525.0, 525.0, 320.0, 240.0, 640, 480)
+    depth_cam = Intrinsics(585.0, 585.0, 321.0, 239.0, 640, 480)
+    registered = register_depth(step_depth(depth_cam), depth_cam, color)
+    expected = step_depth(color)
+    # The depth camera sees a narrower field: colour pixels whose ray leaves its image have no depth.
+    x = (np.arange(640) + 0.5 - color.cx) / color.fx * depth_cam.fx + depth_cam.cx
+    inside = (x >= 0) & (x < 640)
+    assert np.all(registered[:, ~inside] == 0) and np.all(registered[240, inside] > 0)
+    # Along every other ray the depth is the colour camera's; only the one column on the edge may differ.
+    rows = (np.arange(480) + 0.5 - color.cy) / color.fy * depth_cam.fy + depth_cam.cy
+    valid = np.outer((rows >= 0) & (rows < 480), inside)
+    wrong = valid & (registered != expected)
+    assert wrong.sum() <= 480 and np.all(np.abs(np.flatnonzero(wrong.any(axis=0)) - 320 - 0.2 * 525) <= 1)
+    # Without registration the step would sit 0.2 * (585 - 525) = 12 px off.
+    assert np.sum(step_depth(depth_cam) != expected) >= 12 * 480
+    np.testing.assert_array_equal(register_depth(expected, color, color), expected)
+    with pytest.raises(DatasetError, match="320x240 but its intrinsics say 640x480"):
+        register_depth(np.zeros((240, 320), np.float32), depth_cam, color)
+
+    cv2.imwrite(str(tmp_path / "d.png"), (step_depth(depth_cam) * 1000).astype(np.uint16))
+    frame = Frame("d", tmp_path / "c.png", color, np.eye(4), tmp_path / "d.png", 1000.0, depth_cam)
+    np.testing.assert_array_equal(load_frame_depth(frame), registered)
+    half = load_frame_depth(frame, downscale=2)
+    assert half.shape == (240, 320) and set(np.unique(half)) <= {0.0, 1.0, 2.0}
+    small = Frame(
+        "d", tmp_path / "c.png", color, np.eye(4), tmp_path / "d.png", 1000.0, depth_cam.scaled(0.5)
+    )
+    with pytest.raises(DatasetError, match="d.png: depth is 640x480 but its intrinsics say 320x240"):
+        load_frame_depth(small)

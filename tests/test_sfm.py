@@ -10,9 +10,10 @@ import pytest
 from redkitchen_frames import AVAILABLE, MISSING_REASON, half_size_frame
 
 from logs.datasets.base import Frame
+from logs.datasets.images import load_frame_depth
 from logs.errors import InputError
 from logs.features import FEATURES_FILE, load_features
-from logs.sfm import SfmConfig, load_sparse_model, read_depth, select_pairs, triangulate
+from logs.sfm import SfmConfig, load_sparse_model, select_pairs, triangulate
 
 MAP_INDICES = [0, 20, 40, 60, 80, 100]
 CONFIG = SfmConfig(progress=False)
@@ -123,7 +124,7 @@ def test_depth_points_back_project_keypoints(frames, built, tmp_path):
         keypoint = features[frame.name].keypoints[with_depth.track_keypoint[t]]
         np.testing.assert_allclose(project(frame, point[None])[0], keypoint, atol=1e-3)
         z = (frame.cam_from_world[:3, :3] @ point + frame.cam_from_world[:3, 3])[2]
-        assert z == pytest.approx(read_depth(frame)[int(keypoint[1]), int(keypoint[0])], abs=1e-4)
+        assert z == pytest.approx(load_frame_depth(frame)[int(keypoint[1]), int(keypoint[0])], abs=1e-4)
 
 
 def test_pairs_exhaustive_then_by_pose_proximity(frames):

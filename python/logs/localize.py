@@ -27,7 +27,7 @@ from logs.coarse import CoarseConfig, CoarseLocalizer, CoarseResult
 from logs.datasets import load_dataset, select_split
 from logs.datasets._common import list_images
 from logs.datasets.base import Frame, Intrinsics
-from logs.datasets.images import IMAGE_SUFFIXES, load_color, load_depth, strip_image_suffix
+from logs.datasets.images import IMAGE_SUFFIXES, load_color, load_frame_depth, strip_image_suffix
 from logs.datasets.split import read_name_list
 from logs.errors import InputError
 from logs.features import read_grey
@@ -119,7 +119,7 @@ class Localizer:
         if self.config.use_depth:
             if frame.depth_path is None:
                 raise InputError(f"{frame.name}: --depth needs query depth, the dataset has none for it")
-            depth = load_depth(frame.depth_path, frame.depth_scale, self.downscale)
+            depth = load_frame_depth(frame, self.downscale)
         keypoints = np.asarray(coarse.inlier_keypoints, dtype=np.float32) / self.downscale
         result = _core.refine_pose(
             self.gaussians,

@@ -39,6 +39,7 @@ import pycolmap
 from tqdm import tqdm
 
 from .datasets.base import Frame, Intrinsics
+from .datasets.images import load_frame_depth
 from .errors import InputError
 from .features import (
     FEATURES_FILE,
@@ -399,7 +400,7 @@ def _add_depth_points(
     for index, (frame, feat) in enumerate(zip(frames, feats, strict=True)):
         if frame.depth_path is None or len(feat) == 0:
             continue
-        depth = read_depth(frame)
+        depth = load_frame_depth(frame)
         image = reconstruction.images[index + 1]
         taken = np.zeros(len(feat), dtype=bool)
         taken[np.asarray(image.get_observation_point2D_idxs(), dtype=np.int64)] = True
@@ -423,20 +424,6 @@ def _add_depth_points(
             reconstruction.add_point3D(xyz, track)
             added += 1
     return added
-
-
-def read_depth(frame: Frame) -> np.ndarray:
-    """The frame's depth in metres ``[H, W]`` float32 at the colour image's size (0 = invalid)."""
-    if frame.depth_path is None:
-        raise InputError(f"{frame.name}: no depth")
-    raw = cv2.imread(str(frame.depth_path), cv2.IMREAD_UNCHANGED)
-    if raw is None:
-        raise FileNotFoundError(f"cannot read depth {frame.depth_path}")
-    depth = raw.astype(np.float32) / float(frame.depth_scale)
-    size = (frame.intrinsics.width, frame.intrinsics.height)
-    if (depth.shape[1], depth.shape[0]) != size:
-        depth = cv2.resize(depth, size, interpolation=cv2.INTER_NEAREST)
-    return depth
 
 
 def _model_from_reconstruction(reconstruction: pycolmap.Reconstruction, names: Sequence[str]) -> SparseModel:

@@ -16,6 +16,7 @@ import numpy as np
 
 from logs import _core
 from logs.datasets.base import Intrinsics
+from logs.datasets.sevenscenes import DEPTH_INTRINSICS_FILE
 from logs.mapping import camera_of
 
 SH_C0 = 0.28209479177387814
@@ -74,6 +75,8 @@ def write_dataset(root: Path, num_mapping: int = 12, seed: int = 0, count: int =
     intr = DEMO_INTRINSICS
     camera = camera_of(intr)
     poses = trajectory(2 * num_mapping - 1)
+    # The depth is rendered by the colour camera: say so, or the reader would assume 7-Scenes' depth camera.
+    np.savetxt(root / DEPTH_INTRINSICS_FILE, intr.matrix(), fmt="%.17g")
     for k, pose in enumerate(poses):
         out = _core.render(gt, camera, pose, background=(0.5, 0.5, 0.5))
         stem = root / f"frame-{10 * k:06d}"

@@ -52,6 +52,9 @@ class Frame:
     )  # [4, 4] float64, OpenCV axes; None-free: readers without poses do not build Frames
     depth_path: Path | None = None
     depth_scale: float = 1000.0  # stored depth value per metre (7-Scenes: millimetres)
+    # Intrinsics of the depth image when its camera is not the colour camera's (same optical centre and axes
+    # assumed, e.g. 7-Scenes); None = the depth is registered to the colour image already.
+    depth_intrinsics: Intrinsics | None = None
 
 
 @dataclass

@@ -9,6 +9,10 @@ Contract:
 - `downscale` = N ≥ 1 resizes to (max(1, round(W / N)), max(1, round(H / N))), the same size as
   `Intrinsics.scaled(1 / N)`: colour with cv2.INTER_AREA, depth with cv2.INTER_NEAREST_EXACT (pixel-centre
   correct nearest neighbour, so invalid pixels never blend with valid ones).
+- `load_frame_depth(frame, downscale=1)`: the frame's depth on the colour image's pixel grid at the colour
+  image's (downscaled) size. A frame whose depth camera has intrinsics of its own (`Frame.depth_intrinsics`,
+  e.g. 7-Scenes: depth at f = 585, colour at f = 525) is registered first (`register_depth`); otherwise a depth
+  image of another size than the colour image is resized to it (nearest neighbour).
 - `load_frame(frame, downscale=1)` → (rgb, depth or None, intrinsics scaled to match).
 - `strip_image_suffix(name)`: frame name from an image file name (drops ``./`` and one known image suffix,
   including the 7-Scenes ``.color.png``/``.color.jpg``), e.g. ``frame-000020.color.jpg`` → ``frame-000020``.
@@ -116,6 +120,48 @@ def load_depth(path: Path, depth_scale: float, downscale: float = 1.0) -> np.nda
     return np.ascontiguousarray(depth, dtype=np.float32)
 
 
+def register_depth(
+    depth: np.ndarray, depth_intrinsics: Intrinsics, color_intrinsics: Intrinsics
+) -> np.ndarray:
+    """Depth seen by a pinhole depth camera resampled onto the colour camera's pixel grid.
+
+    The two cameras are taken to share optical centre and axes (only their intrinsics differ), so a point's z
+    is the same in both and each colour pixel's ray meets the depth image at exactly one place: a nearest
+    neighbour lookup there is exact, with no z-buffer needed. Colour pixels whose ray leaves the depth image get
+    0 (no depth). Pixel centres are at +0.5 in both intrinsics.
+    """
+    d, c = depth_intrinsics, color_intrinsics
+    if depth.shape != (d.height, d.width):
+        raise DatasetError(
+            f"depth is {depth.shape[1]}x{depth.shape[0]} but its intrinsics say {d.width}x{d.height}"
+        )
+    u = (np.arange(c.width, dtype=np.float64) + 0.5 - c.cx) / c.fx * d.fx + d.cx - 0.5
+    v = (np.arange(c.height, dtype=np.float64) + 0.5 - c.cy) / c.fy * d.fy + d.cy - 0.5
+    map_x = np.broadcast_to(u[None, :], (c.height, c.width)).astype(np.float32)
+    map_y = np.broadcast_to(v[:, None], (c.height, c.width)).astype(np.float32)
+    out = cv2.remap(depth, map_x, map_y, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+    return np.ascontiguousarray(out, dtype=np.float32)
+
+
+def load_frame_depth(frame: Frame, downscale: float = 1.0) -> np.ndarray:
+    """The frame's depth (float32 metres, 0 = none) on its colour image's grid, downscaled by `downscale`."""
+    if frame.depth_path is None:
+        raise InputError(f"{frame.name}: the frame has no depth")
+    depth = load_depth(frame.depth_path, frame.depth_scale)
+    color = frame.intrinsics
+    if frame.depth_intrinsics is not None and frame.depth_intrinsics != color:
+        try:
+            depth = register_depth(depth, frame.depth_intrinsics, color)
+        except DatasetError as e:
+            raise DatasetError(f"{frame.depth_path}: {e}") from None
+    elif depth.shape != (color.height, color.width):
+        depth = cv2.resize(depth, (color.width, color.height), interpolation=cv2.INTER_NEAREST_EXACT)
+    size = _target_size(color.width, color.height, downscale)
+    if size != (color.width, color.height):
+        depth = cv2.resize(depth, size, interpolation=cv2.INTER_NEAREST_EXACT)
+    return np.ascontiguousarray(depth, dtype=np.float32)
+
+
 def load_color(frame: Frame, downscale: float = 1.0) -> tuple[np.ndarray, Intrinsics]:
     """(rgb [H, W, 3], intrinsics of the returned image) of one frame, downscaled by `downscale`."""
     rgb = load_rgb(frame.image_path, downscale)
@@ -136,5 +182,9 @@ def load_frame(frame: Frame, downscale: float = 1.0) -> tuple[np.ndarray, np.nda
     rgb, intrinsics = load_color(frame, downscale)
     depth = None
     if frame.depth_path is not None:
-        depth = load_depth(frame.depth_path, frame.depth_scale, downscale)
+        depth = load_frame_depth(frame, downscale)
+        if depth.shape != rgb.shape[:2]:
+            raise DatasetError(
+                f"{frame.depth_path}: depth is {depth.shape[::-1]} but the colour image {rgb.shape[1::-1]}"
+            )
     return rgb, depth, intrinsics

@@ -18,7 +18,13 @@ Conventions:
   `intrinsics` (an `Intrinsics`, or (fx, fy, cx, cy) at the image size). Image size is read from the first
   colour image (all 7-Scenes frames share it).
 - Depth ``.depth.png`` is uint16 millimetres, 0 and 65535 = no depth → `depth_scale` = 1000. The depth camera
-  is not registered to the colour camera (a known 7-Scenes property); depth is passed through as stored.
+  is not registered to the colour camera (a known 7-Scenes property): it has fx = fy = 585 (the scene's
+  ``camera-intrinsics.txt``, else that nominal value; override with `depth_intrinsics`), and the poses are
+  its poses (KinectFusion tracked the depth). Frames carry those as `Frame.depth_intrinsics`, and
+  `datasets.images.load_frame_depth` resamples the depth onto the colour grid taking the two cameras to share
+  their centre: measured on redkitchen, depth maps of frames 20 apart agree within 2 cm on 80 % of the pixels
+  at f = 585 against 64 % at the colour camera's 525, and a constant colour-from-depth offset estimated from
+  the SfM tracks is below 1 cm / 0.2°. Read unregistered, depth edges sit up to 33 px off the colour edges.
 """
 
 from __future__ import annotations
@@ -34,6 +40,13 @@ from ._common import check_unique, image_size, intrinsics_from_arg, orthonormali
 from .base import Dataset, Frame, Intrinsics
 
 DEFAULT_COLOR_INTRINSICS = (525.0, 525.0, 320.0, 240.0)  # fx, fy, cx, cy of the colour camera
+NOMINAL_DEPTH_INTRINSICS = (
+    585.0,
+    585.0,
+    320.0,
+    240.0,
+)  # of the depth camera, when camera-intrinsics.txt is absent
+DEPTH_INTRINSICS_FILE = "camera-intrinsics.txt"  # 3x3 K of the depth camera
 DEPTH_SCALE = 1000.0  # depth png units per metre
 _FRAME_RE = re.compile(r"^frame-(\d+)\.pose\.txt$")
 _SPLIT_LINE_RE = re.compile(r"^sequence\s*(\d+)$", re.IGNORECASE)
@@ -94,7 +107,23 @@ def _first_color(folder: Path) -> Path:
     raise DatasetError(f"{folder}: no frame-NNNNNN.color.png/.color.jpg with a .pose.txt")
 
 
-def _frames_in(folder: Path, prefix: str, intrinsics: Intrinsics) -> list[Frame]:
+def read_depth_intrinsics(root: Path) -> tuple[float, float, float, float]:
+    """(fx, fy, cx, cy) of the depth camera from ``root/camera-intrinsics.txt`` (a 3x3 K), else the nominal ones."""
+    path = root / DEPTH_INTRINSICS_FILE
+    if not path.is_file():
+        return NOMINAL_DEPTH_INTRINSICS
+    try:
+        k = np.array(path.read_text().split(), dtype=np.float64)
+    except ValueError as e:
+        raise DatasetError(f"{path}: intrinsics file holds a non-number ({e})") from None
+    if k.size != 9 or not np.all(np.isfinite(k)) or k[0] <= 0 or k[4] <= 0:
+        raise DatasetError(f"{path}: expected a 3x3 calibration matrix with positive focal lengths")
+    return float(k[0]), float(k[4]), float(k[2]), float(k[5])
+
+
+def _frames_in(
+    folder: Path, prefix: str, intrinsics: Intrinsics, depth_intrinsics: Intrinsics
+) -> list[Frame]:
     """Frames of one folder of frame-NNNNNN.* files, named `prefix` + ``frame-NNNNNN``."""
     frames = []
     for pose_path in sorted(folder.glob("frame-*.pose.txt")):
@@ -114,6 +143,7 @@ def _frames_in(folder: Path, prefix: str, intrinsics: Intrinsics) -> list[Frame]
                 cam_from_world=pose,
                 depth_path=depth if depth.is_file() else None,
                 depth_scale=DEPTH_SCALE,
+                depth_intrinsics=depth_intrinsics,
             )
         )
     return frames
@@ -123,6 +153,7 @@ def load_sevenscenes(
     root: Path,
     *,
     intrinsics: Intrinsics | Sequence[float] | None = None,
+    depth_intrinsics: Intrinsics | Sequence[float] | None = None,
     flat_split_every: int | None = 20,
 ) -> Dataset:
     """Read a 7-Scenes scene folder (official ``seq-XX/`` layout or the flat one); see the module doc."""
@@ -139,10 +170,15 @@ def load_sevenscenes(
     intr = intrinsics_from_arg(
         intrinsics if intrinsics is not None else DEFAULT_COLOR_INTRINSICS, width, height
     )
+    depth_intr = intrinsics_from_arg(
+        depth_intrinsics if depth_intrinsics is not None else read_depth_intrinsics(root),
+        width,
+        height,
+    )
 
     train_names = test_names = None
     if flat:
-        frames = _frames_in(root, "", intr)  # sorted by name
+        frames = _frames_in(root, "", intr, depth_intr)  # sorted by name
         if flat_split_every is not None:
             if flat_split_every < 1:
                 raise InputError(f"flat_split_every must be >= 1 or None, got {flat_split_every}")
@@ -152,7 +188,9 @@ def load_sevenscenes(
     else:
         frames = []
         for seq in sequences:
-            frames.extend(_frames_in(seq, seq.name + "/", intr))  # sorted by name: seq-01/... < seq-02/...
+            frames.extend(
+                _frames_in(seq, seq.name + "/", intr, depth_intr)
+            )  # sorted by name: seq-01/... < seq-02/...
         train_file, test_file = root / "TrainSplit.txt", root / "TestSplit.txt"
         if train_file.is_file() and test_file.is_file():
             train_seqs, test_seqs = _read_split_file(train_file), _read_split_file(test_file)
@@ -173,5 +211,6 @@ def load_sevenscenes(
         extra={
             "layout": "flat" if flat else "official",
             "intrinsics_source": "default" if intrinsics is None else "argument",
+            "depth_intrinsics": [depth_intr.fx, depth_intr.fy, depth_intr.cx, depth_intr.cy],
         },
     )
