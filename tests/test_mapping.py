@@ -120,3 +120,18 @@ def test_depth_priors_are_read_from_a_folder_and_resized(tmp_path):
         load_views(frames[1:2], MapConfig(depth=str(priors), downscale=8))
     with pytest.raises(FileNotFoundError, match="no depth prior"):
         load_views(load_dataset(REDKITCHEN, "7scenes").frames[2:3], MapConfig(depth=str(priors), downscale=8))
+
+
+def test_map_cli_rejects_a_negative_depth_weight_before_any_work(tmp_path, capsys):
+    from logs.cli import main
+
+    out = tmp_path / "map"
+    argv = ["map", str(REDKITCHEN), "--format", "7scenes", "--out", str(out), "--lambda-depth", "-1"]
+    assert main(argv) == 2
+    assert "--lambda-depth must be a finite number >= 0, got -1.0" in capsys.readouterr().err
+    assert not out.exists() and not (tmp_path / "map.partial").exists()
+
+
+def test_map_config_passes_the_depth_weight_to_the_trainer():
+    assert MapConfig().trainer_options()["lambda_depth"] == 0.5
+    assert MapConfig(lambda_depth=0.05).trainer_options()["lambda_depth"] == 0.05

@@ -158,6 +158,18 @@ impl Trainer {
         if gaussians.is_empty() {
             return Err(input_error!("training needs at least one initial Gaussian"));
         }
+        for (name, value) in [
+            ("lambda_depth", config.lambda_depth),
+            ("lambda_pearson", config.lambda_pearson),
+            ("lambda_dssim", config.lambda_dssim),
+        ] {
+            if !(value.is_finite() && value >= 0.0) {
+                return Err(input_error!("{name} must be a finite number >= 0, got {value}"));
+            }
+        }
+        if config.lambda_dssim > 1.0 {
+            return Err(input_error!("lambda_dssim must be at most 1, got {}", config.lambda_dssim));
+        }
         for (k, v) in views.iter().enumerate() {
             check_view(k, &v.camera, v.color.len(), &[v.depth.as_ref(), v.depth_prior.as_ref()])?;
         }
@@ -388,5 +400,25 @@ mod tests {
     fn extent_is_scaled_camera_spread() {
         let poses = [Pose::identity(), exp(&Vector6::new(2.0, 0.0, 0.0, 0.0, 0.0, 0.0))];
         assert!((camera_extent(&poses) - 1.1).abs() < 1e-12);
+    }
+
+    #[test]
+    fn loss_weights_must_be_finite_and_non_negative() {
+        let camera = Camera::new(60.0, 60.0, 32.0, 24.0, 64, 48).unwrap();
+        let pose = Pose::identity();
+        let scene = room_scene(1, 500, 0, &camera, &pose);
+        let color = render(&scene, &camera, &pose, &RenderSettings::default()).0.color;
+        let view = || TrainView { camera, cam_from_world: pose, color: color.clone(), depth: None, depth_prior: None };
+        let bad = [
+            TrainConfig { lambda_depth: -0.5, ..TrainConfig::default() },
+            TrainConfig { lambda_pearson: f64::NAN, ..TrainConfig::default() },
+            TrainConfig { lambda_dssim: 1.5, ..TrainConfig::default() },
+        ];
+        for (config, name) in bad.into_iter().zip(["lambda_depth", "lambda_pearson", "lambda_dssim"]) {
+            let err = Trainer::new(scene.clone(), vec![view()], vec![], config).err().expect("accepted a bad weight");
+            assert!(err.to_string().contains(name), "{err}");
+        }
+        assert!(Trainer::new(scene, vec![view()], vec![], TrainConfig { lambda_depth: 0.5, ..TrainConfig::default() })
+            .is_ok());
     }
 }
