@@ -36,10 +36,14 @@ def random_unit(rng: np.random.Generator) -> np.ndarray:
 
 
 def refine_errors(
-    gaussians: _core.Gaussians, frame: Frame, downscale: float, init: np.ndarray, refiner: str
+    gaussians: _core.Gaussians,
+    camera: _core.Camera,
+    color: np.ndarray,
+    frame: Frame,
+    init: np.ndarray,
+    refiner: str,
 ) -> tuple[float, float]:
-    color, intrinsics = load_color(frame, downscale)
-    out = _core.refine_pose(gaussians, camera_of(intrinsics), color, init, optimizer=refiner)
+    out = _core.refine_pose(gaussians, camera, color, init, optimizer=refiner)
     return pose_errors(np.asarray(out["cam_from_world"]), frame.cam_from_world)
 
 
@@ -66,13 +70,14 @@ def main() -> None:
         rows = []
         for frame in frames[:: args.step]:
             gt = frame.cam_from_world
-            drift = refine_errors(gaussians, frame, downscale, gt, args.refiner)
+            color, intrinsics = load_color(frame, downscale)
+            camera = camera_of(intrinsics)
+            drift = refine_errors(gaussians, camera, color, frame, gt, args.refiner)
             delta = tangent_from_motion(
                 random_unit(rng) * args.perturb_cm / 100, random_unit(rng) * np.radians(args.perturb_deg)
             )
-            recovered = refine_errors(
-                gaussians, frame, downscale, apply_perturbation(gt, delta), args.refiner
-            )
+            init = apply_perturbation(gt, delta)
+            recovered = refine_errors(gaussians, camera, color, frame, init, args.refiner)
             rows.append((100 * drift[0], drift[1], 100 * recovered[0], recovered[1]))
             print(
                 f"{group} {frame.name}: from GT drifts {rows[-1][0]:.2f} cm {rows[-1][1]:.3f}°; "

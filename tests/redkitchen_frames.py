@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 
 from logs.datasets.base import Frame, Intrinsics
+from logs.datasets.sevenscenes import NOMINAL_DEPTH_INTRINSICS
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "7scenes-redkitchen"
 AVAILABLE = (DATA / "frame-000000.pose.txt").exists()
@@ -31,5 +32,5 @@ def half_size_frame(index: int, out_dir: Path) -> Frame:
         intrinsics=Intrinsics(525.0, 525.0, 320.0, 240.0, 640, 480).scaled(0.5),
         cam_from_world=np.linalg.inv(world_from_cam),
         depth_path=DATA / f"{name}.depth.png",
-        depth_intrinsics=Intrinsics(585.0, 585.0, 320.0, 240.0, 640, 480),
+        depth_intrinsics=Intrinsics(*NOMINAL_DEPTH_INTRINSICS, 640, 480),
     )

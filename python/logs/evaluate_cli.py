@@ -57,7 +57,7 @@ from logs.datasets import READERS, Dataset, Frame, load_dataset, select_split, s
 from logs.datasets.split import read_name_list
 from logs.errors import InputError
 from logs.evaluate import LLFF_SUCCESS_THRESHOLDS, EvalResult, evaluate, markdown_table, success_rate
-from logs.mapdir import MapInfo
+from logs.mapdir import GAUSSIANS, MapInfo
 from logs.poses import read_poses, write_text_atomic
 
 COARSE_LABEL = "PnP"
@@ -675,7 +675,7 @@ def _write_report(
             if sources:
                 from logs import _core
 
-                gaussians = _core.Gaussians.load(Path(args.map) / "gaussians.ply")
+                gaussians = _core.Gaussians.load(Path(args.map) / GAUSSIANS)
     files = report.write_report(
         args.report,
         evaluation.results,

@@ -52,7 +52,7 @@ class MapConfig:
     depth: str = "sensor"  # "sensor", "none" or a directory of depth priors
     # Weight of the sensor-depth L1 (metres). METHOD's 0.05 leaves the few-shot geometry where SfM put it
     # (redkitchen, 10 views: 63 mm median depth error at the queries); 0.5 brings it to 18 mm, +0.5 dB
-    # PSNR at the queries and 2.7 -> 2.3 cm median after Gauss-Newton refinement (see the 7-Scenes reader).
+    # PSNR at the queries and 2.7 -> 2.3 cm median after Gauss-Newton refinement (scripts/bench_localize.py).
     lambda_depth: float = 0.5
     sh_degree: int = 3
     pseudo_views_per_pair: int = 4  # K interpolated views between consecutive mapping views (0 = off)

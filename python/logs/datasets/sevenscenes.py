@@ -40,12 +40,8 @@ from ._common import check_unique, image_size, intrinsics_from_arg, orthonormali
 from .base import Dataset, Frame, Intrinsics
 
 DEFAULT_COLOR_INTRINSICS = (525.0, 525.0, 320.0, 240.0)  # fx, fy, cx, cy of the colour camera
-NOMINAL_DEPTH_INTRINSICS = (
-    585.0,
-    585.0,
-    320.0,
-    240.0,
-)  # of the depth camera, when camera-intrinsics.txt is absent
+# fx, fy, cx, cy of the depth camera, used when the scene has no camera-intrinsics.txt
+NOMINAL_DEPTH_INTRINSICS = (585.0, 585.0, 320.0, 240.0)
 DEPTH_INTRINSICS_FILE = "camera-intrinsics.txt"  # 3x3 K of the depth camera
 DEPTH_SCALE = 1000.0  # depth png units per metre
 _FRAME_RE = re.compile(r"^frame-(\d+)\.pose\.txt$")
@@ -187,10 +183,8 @@ def load_sevenscenes(
             test_names = [n for n, k in numbers.items() if k % flat_split_every != 0]
     else:
         frames = []
-        for seq in sequences:
-            frames.extend(
-                _frames_in(seq, seq.name + "/", intr, depth_intr)
-            )  # sorted by name: seq-01/... < seq-02/...
+        for seq in sequences:  # sorted by name: seq-01/... < seq-02/...
+            frames.extend(_frames_in(seq, seq.name + "/", intr, depth_intr))
         train_file, test_file = root / "TrainSplit.txt", root / "TestSplit.txt"
         if train_file.is_file() and test_file.is_file():
             train_seqs, test_seqs = _read_split_file(train_file), _read_split_file(test_file)
