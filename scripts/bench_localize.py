@@ -1,5 +1,6 @@
 """Measure localization on a map (not a test): PnP only, Adam and Gauss-Newton refinement, RGB and RGB-D,
-all from the same coarse (PnP) pose per query, with the median time of each stage.
+all from the same coarse (PnP) pose per query, with the median time of each stage; refined poses aligned to the
+mapping poses (the default) and in the map's own frame.
 
     python scripts/bench_localize.py MAP_DIR [--limit N] [--json OUT.json]
 """
@@ -18,6 +19,9 @@ from logs.features import read_grey
 from logs.localize import LocalizeConfig, Localizer, query_frames_from_dataset
 
 VARIANTS = {
+    # "map frame": the refined pose as found in the map's own frame, before alignment to the mapping poses.
+    "Adam RGB, map frame": LocalizeConfig(refiner="adam", align=False),
+    "GN RGB, map frame": LocalizeConfig(refiner="gauss-newton", align=False),
     "Adam RGB": LocalizeConfig(refiner="adam"),
     "GN RGB": LocalizeConfig(refiner="gauss-newton"),
     "Adam RGB-D": LocalizeConfig(refiner="adam", use_depth=True),
@@ -52,7 +56,7 @@ def main() -> None:
                 estimates[name][frame.name] = None
                 continue
             t0 = time.perf_counter()
-            out = loc._refine(frame, coarse)
+            out = loc.refine(frame, coarse)
             times[name].append(time.perf_counter() - t0)
             iterations[name].append(int(out["iterations"]))
             estimates[name][frame.name] = np.asarray(out["cam_from_world"])

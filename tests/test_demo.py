@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 from logs.cli import main
 from logs.demo import run_demo
 
@@ -27,6 +29,11 @@ def test_demo_localizes_the_synthetic_queries_and_writes_the_report(tmp_path):
     assert len(list((report / "overlays").glob("*.png"))) >= 3
     for name in ("poses_pnp.txt", "poses_gauss_newton.txt", "diagnostics_adam.json"):
         assert (tmp_path / name).is_file(), name
+    # Exact poses: alignment corrects only the bias of this short-trained map at its own views (cm-level).
+    for record in json.loads((tmp_path / "diagnostics_gauss_newton.json").read_text()):
+        alignment = record["refinement"]["alignment"]
+        assert alignment["applied"] and len(alignment["anchors"]) == 3, alignment
+        assert alignment["translation"] < 0.03, alignment
 
 
 def test_cli_reports_bad_input_with_exit_status_2(tmp_path, capsys):

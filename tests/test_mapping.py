@@ -2,13 +2,20 @@
 
 from __future__ import annotations
 
+import json
+import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from logs import _core
+from logs.coarse import CoarseLocalizer
+from logs.datasets import load_dataset
 from logs.datasets.base import Intrinsics
+from logs.evaluate import pose_errors
+from logs.features import read_grey
+from logs.localize import LocalizeConfig, Localizer
 from logs.mapdir import MapInfo
 from logs.mapping import MapConfig, build_map, initial_gaussians, warp_depth
 from logs.sfm import SparseModel
@@ -70,6 +77,34 @@ def test_map_directory_is_complete_and_loadable(small_map):
     assert [v.name for v in loaded.mapping] == [v.name for v in info.mapping] and len(loaded.mapping) == 6
     g = _core.Gaussians.load(out / "gaussians.ply")
     assert len(g) == info.stats["num_gaussians"]
+
+
+def test_map_records_where_it_renders_each_mapping_view_best(small_map, tmp_path):
+    out, info = small_map
+    loaded = MapInfo.load(out)
+    for view in loaded.mapping:
+        shift, _ = pose_errors(np.asarray(view.map_cam_from_world), view.pose())
+        assert shift < 0.1, (view.name, shift)  # refined from the given pose: nearby (or kept)
+    assert 0 < info.quality["map_pose_offset_median"] < 0.1 and info.quality["map_pose_offset_median_deg"] < 5
+    frame = load_dataset(REDKITCHEN, "7scenes").by_name()[info.query_names[0]]
+    coarse = CoarseLocalizer.load(out).localize(read_grey(frame.image_path), frame.intrinsics)
+    assert coarse.ok, coarse.reason
+    refined = Localizer(out).refine(frame, coarse)
+    alignment = refined["alignment"]
+    assert alignment["applied"] and len(alignment["anchors"]) == 3
+    assert pose_errors(refined["cam_from_world"], refined["map_frame_cam_from_world"])[0] < 0.1
+    unaligned = Localizer(out, LocalizeConfig(align=False)).refine(frame, coarse)
+    np.testing.assert_array_equal(unaligned["cam_from_world"], refined["map_frame_cam_from_world"])
+    # A map written before map-optimal poses were recorded still localizes, unaligned, and says why.
+    old = tmp_path / "old-map"
+    shutil.copytree(out, old)
+    data = json.loads((old / "map.json").read_text())
+    for view in data["mapping"]:
+        del view["map_cam_from_world"]
+    (old / "map.json").write_text(json.dumps(data))
+    from_old = Localizer(old).refine(frame, coarse)
+    assert not from_old["alignment"]["applied"] and "rebuild" in from_old["alignment"]["reason"]
+    np.testing.assert_allclose(from_old["cam_from_world"], refined["map_frame_cam_from_world"], atol=1e-12)
 
 
 def test_resume_continues_from_the_checkpoint(tmp_path, monkeypatch):

@@ -5,7 +5,9 @@ Per query (METHOD.md §2): coarse pose by retrieval, covisibility clustering, SI
 optimiser, or `gauss-newton`, Levenberg–Marquardt with analytic per-pixel Jacobians), at the map's training
 resolution unless `--downscale` says otherwise. A query the coarse stage cannot localize is reported as
 `failed` with its reason and gets no pose line: there is never a fallback pose. The refiner keeps the PnP pose
-when refinement does not lower the photometric cost (`accepted: false`).
+when refinement does not lower the photometric cost (`accepted: false`). The refined pose is then expressed in
+the frame of the mapping poses around it (`logs.alignment`; `--no-align` keeps the map's own frame); the
+diagnostics keep both and name the mapping views used.
 
 Outputs: the pose file (`name qw qx qy qz tx ty tz`, cam_from_world, sorted by name) and a JSON list of
 per-query records (status, reason, retrieved images, inliers, coarse and final pose, costs, iterations,
@@ -23,6 +25,7 @@ import numpy as np
 from tqdm import tqdm
 
 from logs import _core
+from logs.alignment import Anchors
 from logs.coarse import CoarseConfig, CoarseLocalizer, CoarseResult
 from logs.datasets import load_dataset, select_split
 from logs.datasets._common import list_images
@@ -43,6 +46,7 @@ class LocalizeConfig:
     refine: bool = True
     refiner: str = "gauss-newton"
     use_depth: bool = False  # geometric residual with the query's sensor depth (RGB-D)
+    align: bool = True  # express refined poses in the frame of the nearby mapping poses (logs.alignment)
     downscale: float | None = None  # refinement resolution; None = the map's training downscale
     coarse: CoarseConfig = field(default_factory=CoarseConfig)
     refine_options: dict = field(default_factory=dict)  # passed to _core.refine_pose
@@ -95,6 +99,14 @@ class Localizer:
         self.coarse = CoarseLocalizer.load(self.map_dir, self.config.coarse)
         self.gaussians = _core.Gaussians.load(self.map_dir / GAUSSIANS) if self.config.refine else None
         self.downscale = float(self.config.downscale or self.info.training.get("downscale", 1.0))
+        views = self.info.mapping
+        self.anchors = None
+        if all(v.map_cam_from_world is not None for v in views):
+            self.anchors = Anchors(
+                [v.name for v in views],
+                [v.pose() for v in views],
+                [np.asarray(v.map_cam_from_world) for v in views],
+            )
 
     def localize_frame(self, frame: Frame) -> QueryResult:
         """Coarse pose, then refinement, of one query frame (its own pose, if any, is not used)."""
@@ -107,13 +119,15 @@ class Localizer:
         pose, refinement = coarse.cam_from_world, None
         if self.config.refine:
             t0 = time.perf_counter()
-            refinement = self._refine(frame, coarse)
+            refinement = self.refine(frame, coarse)
             timings["refine"] = time.perf_counter() - t0
             pose = np.asarray(refinement["cam_from_world"], dtype=np.float64)
         timings["total"] = time.perf_counter() - start
         return QueryResult(frame.name, "ok", None, pose, coarse, refinement, timings)
 
-    def _refine(self, frame: Frame, coarse: CoarseResult) -> dict:
+    def refine(self, frame: Frame, coarse: CoarseResult) -> dict:
+        """The core's refinement result from the coarse pose, with `cam_from_world` aligned to the mapping
+        poses (`map_frame_cam_from_world`: the refined pose in the map's frame; `alignment`: what was done)."""
         color, intrinsics = load_color(frame, self.downscale)
         depth = None
         if self.config.use_depth:
@@ -131,7 +145,21 @@ class Localizer:
             optimizer=self.config.refiner,
             **self.config.refine_options,
         )
-        return dict(result)
+        out = dict(result)
+        refined = np.asarray(out["cam_from_world"], dtype=np.float64)
+        out["map_frame_cam_from_world"] = refined
+        if not self.config.align:
+            out["alignment"] = {"applied": False, "reason": "disabled (--no-align)"}
+        elif self.anchors is None:
+            out["alignment"] = {
+                "applied": False,
+                "reason": "the map has no map-optimal mapping poses (rebuild it)",
+            }
+        else:
+            aligned, info = self.anchors.align_pose(refined)
+            out["cam_from_world"] = aligned
+            out["alignment"] = {"applied": True} | info.record()
+        return out
 
 
 def query_frames_from_dataset(path: Path, fmt: str, query_list: Path | None, info: MapInfo) -> list[Frame]:
@@ -195,13 +223,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-refine", action="store_true", help="PnP poses only")
     parser.add_argument("--refiner", choices=REFINERS, default="gauss-newton")
     parser.add_argument("--depth", action="store_true", help="use the queries' sensor depth in refinement")
+    parser.add_argument(
+        "--no-align",
+        action="store_true",
+        help="report refined poses in the map's own frame, not aligned to the nearby mapping poses",
+    )
     parser.add_argument("--downscale", type=float, help="refinement resolution (default: the map's)")
     parser.add_argument("--limit", type=int, help="localize only the first N queries")
 
 
 def run(args: argparse.Namespace) -> int:
     config = LocalizeConfig(
-        refine=not args.no_refine, refiner=args.refiner, use_depth=args.depth, downscale=args.downscale
+        refine=not args.no_refine,
+        refiner=args.refiner,
+        use_depth=args.depth,
+        align=not args.no_align,
+        downscale=args.downscale,
     )
     localizer = Localizer(args.map_dir, config)
     if args.dataset is not None:

@@ -47,7 +47,9 @@ class MappingView:
 
     name: str
     intrinsics: Intrinsics
-    cam_from_world: list[list[float]]  # 4x4
+    cam_from_world: list[list[float]]  # 4x4, the given pose
+    # 4x4, where the finished map renders this view best (`logs.alignment`); None in maps made without it
+    map_cam_from_world: list[list[float]] | None = None
 
     def pose(self) -> np.ndarray:
         return np.asarray(self.cam_from_world, dtype=np.float64)
@@ -81,7 +83,9 @@ class MapInfo:
             if version != MAP_VERSION:
                 raise InputError(f"{path}: map version {version!r}, this logs reads version {MAP_VERSION}")
             mapping = [
-                MappingView(v["name"], Intrinsics(**v["intrinsics"]), v["cam_from_world"])
+                MappingView(
+                    v["name"], Intrinsics(**v["intrinsics"]), v["cam_from_world"], v.get("map_cam_from_world")
+                )
                 for v in data.pop("mapping")
             ]
             return MapInfo(mapping=mapping, **data)

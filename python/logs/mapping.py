@@ -9,7 +9,9 @@ Stages (each one a function, the CLI runs them in order):
    (`--depth sensor`), a folder of depth priors (`--depth DIR`, one `<name>.npy` or 16-bit `<name>.png` in
    millimetres per image) and pseudo views whose prior is the nearest mapping view's depth forward-warped
    into them (few-shot, METHOD.md §1.4);
-5. quality (PSNR on the mapping views, and on the query views at their ground-truth poses) and `map.json`.
+5. quality (PSNR on the mapping views, and on the query views at their ground-truth poses);
+6. map-optimal poses of the mapping views (`logs.alignment`: where the finished map renders each one best,
+   which localization uses to express its poses in the frame of the given ones) and `map.json`.
 
 The map is built in `MAP_DIR.partial/` and renamed to `MAP_DIR` when complete, so an interrupted run never
 leaves a map that looks finished; `--resume` continues from the last training checkpoint in the partial
@@ -31,10 +33,12 @@ from scipy.spatial import cKDTree
 from tqdm import tqdm
 
 from logs import _core
+from logs.alignment import map_optimal_poses
 from logs.datasets import load_dataset, select_split
 from logs.datasets.base import Frame, Intrinsics
 from logs.datasets.images import load_color, load_depth, load_frame
 from logs.errors import InputError
+from logs.evaluate import pose_errors
 from logs.mapdir import GAUSSIANS, MapInfo, MappingView, write_json_atomic
 from logs.retrieval import build_retrieval_index
 from logs.sfm import SfmConfig, SparseModel, triangulate
@@ -323,12 +327,23 @@ def build_map(
         )
     timings["quality"] = time.perf_counter() - t0
 
+    t0 = time.perf_counter()
+    given = [v.frame.cam_from_world for v in views]
+    map_poses = map_optimal_poses(
+        gaussians, [camera_of(v.intrinsics) for v in views], [v.color for v in views], given
+    )
+    offsets = np.array([pose_errors(m, g) for m, g in zip(map_poses, given, strict=True)])
+    quality["map_pose_offset_median"] = float(np.median(offsets[:, 0]))  # map units
+    quality["map_pose_offset_median_deg"] = float(np.median(offsets[:, 1]))
+    timings["align"] = time.perf_counter() - t0
+
     info = MapInfo(
         dataset_path=str(Path(dataset_path).resolve()),
         dataset_format=fmt,
         dataset_options=dict(dataset_options),
         mapping=[
-            MappingView(v.frame.name, v.frame.intrinsics, v.frame.cam_from_world.tolist()) for v in views
+            MappingView(v.frame.name, v.frame.intrinsics, v.frame.cam_from_world.tolist(), m.tolist())
+            for v, m in zip(views, map_poses, strict=True)
         ],
         query_names=[f.name for f in queries],
         training={

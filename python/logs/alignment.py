@@ -1,0 +1,112 @@
+"""Frame alignment: a pose refined against the map, expressed in the frame of the mapping poses around it.
+
+A map trained on posed images is a compromise between its views. When the given poses are not exactly
+consistent with each other (any SLAM or KinectFusion trajectory: on 7-Scenes redkitchen, 50 views), the map
+renders mapping view `i` best not at its given pose `T_i` but at a nearby pose `T̂_i` (its *map-optimal*
+pose; 0.9 cm / 0.36° away there). Even exact poses leave the map's own bias (the demo's room: 0.7 cm).
+Photometric refinement finds a query's pose `T̂_q` in the map's own frame; a user wants it in the frame of the poses they
+gave. Near view `i` the two frames are related by `A_i = T_i⁻¹ T̂_i` (map world → given world), so the query's
+pose in the given frame, as seen from view `i`, is `T̂_q A_i⁻¹ = T̂_q T̂_i⁻¹ T_i` (exactly `T_i` for `q = i`).
+PnP does this implicitly: it triangulates with the given poses of the images it retrieved.
+
+- `map_optimal_poses`: at mapping time, refine every mapping view from its given pose against the finished
+  map (Gauss-Newton, default options, the training resolution).
+- `align_pose`: at localization time, take the `k` anchors (mapping views with both poses) nearest to the
+  refined pose among those looking within `max_angle_deg` of its direction, and average their corrections in
+  the tangent space at `T̂_q` with weights `1 / (distance + ε)` (`ε`: a tenth of the median spacing of the
+  anchors, so that the rule is free of the map's units).
+
+Measured on redkitchen (50 mapping views, 50 queries, `scripts/bench_localize.py`): Gauss-Newton's median
+error against the dataset's poses drops from 1.28 cm / 0.43° to about 0.8 cm / 0.25°.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from logs import _core
+from logs.errors import InputError
+from logs.evaluate import pose_errors
+from logs.poses import camera_center, exp_se3, invert, log_se3
+
+
+def map_optimal_poses(
+    gaussians: _core.Gaussians, cameras: Sequence[_core.Camera], colors: Sequence[np.ndarray], poses: Sequence
+) -> list[np.ndarray]:
+    """The pose at which the map best renders each mapping view: Gauss-Newton refinement from its given pose."""
+    out = []
+    for camera, color, pose in zip(cameras, colors, poses, strict=True):
+        result = _core.refine_pose(gaussians, camera, color, np.asarray(pose), optimizer="gauss-newton")
+        out.append(np.asarray(result["cam_from_world"], dtype=np.float64))
+    return out
+
+
+@dataclass
+class Alignment:
+    """What `align_pose` did for one query: the anchors used, their weights, and the size of the correction."""
+
+    anchors: list[str]
+    weights: list[float]
+    translation: float  # camera-centre shift, map units
+    rotation_deg: float
+
+    def record(self) -> dict:
+        return {
+            "anchors": self.anchors,
+            "weights": self.weights,
+            "translation": self.translation,
+            "rotation_deg": self.rotation_deg,
+        }
+
+
+class Anchors:
+    """Mapping views with their given (`cam_from_world`) and map-optimal (`map_cam_from_world`) poses."""
+
+    def __init__(
+        self,
+        names: Sequence[str],
+        given: Sequence[np.ndarray],
+        map_optimal: Sequence[np.ndarray],
+        *,
+        k: int = 3,
+        max_angle_deg: float = 60.0,
+    ) -> None:
+        if not names or not (len(names) == len(given) == len(map_optimal)):
+            raise InputError(
+                f"anchors need as many given as map-optimal poses, and at least one ({len(names)})"
+            )
+        if k < 1:
+            raise InputError(f"the number of anchors per query must be ≥ 1, got {k}")
+        self.names = list(names)
+        self.given = [np.asarray(p, dtype=np.float64) for p in given]
+        self.map_optimal = [np.asarray(p, dtype=np.float64) for p in map_optimal]
+        self.k, self.max_angle_deg = k, max_angle_deg
+        self.centres = np.array([camera_center(p) for p in self.map_optimal])
+        self.axes = np.array([p[2, :3] for p in self.map_optimal])  # optical axes in the world frame
+        spacing = np.linalg.norm(self.centres[:, None] - self.centres[None], axis=2)
+        np.fill_diagonal(spacing, np.inf)
+        median_spacing = float(np.median(spacing.min(axis=1))) if len(self.names) > 1 else 0.0
+        self.eps = max(0.1 * median_spacing, 1e-12)
+
+    def align_pose(self, cam_from_world: np.ndarray) -> tuple[np.ndarray, Alignment]:
+        """`cam_from_world` (the map's frame) expressed in the frame of the given poses around it."""
+        pose = np.asarray(cam_from_world, dtype=np.float64)
+        distance = np.linalg.norm(self.centres - camera_center(pose), axis=1)
+        angle = np.degrees(np.arccos(np.clip(self.axes @ pose[2, :3], -1.0, 1.0)))
+        candidates = np.flatnonzero(angle <= self.max_angle_deg)
+        if candidates.size == 0:  # nothing looks the same way: the nearest views are still the best guess
+            candidates = np.arange(len(self.names))
+        chosen = candidates[np.argsort(distance[candidates], kind="stable")[: self.k]]
+        weights = 1.0 / (distance[chosen] + self.eps)
+        weights /= weights.sum()
+        tangent = np.zeros(6)
+        for i, w in zip(chosen, weights, strict=True):
+            seen_from_i = pose @ invert(self.map_optimal[i]) @ self.given[i]
+            tangent += w * log_se3(seen_from_i @ invert(pose))
+        aligned = exp_se3(tangent) @ pose
+        shift, turn = pose_errors(aligned, pose)
+        info = Alignment([self.names[i] for i in chosen], weights.tolist(), float(shift), float(turn))
+        return aligned, info
