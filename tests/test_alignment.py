@@ -80,3 +80,23 @@ def test_anchor_lists_must_match():
         Anchors(["a", "b", "c"], given, given[:2])
     with pytest.raises(InputError, match="≥ 1"):
         Anchors(["a", "b", "c"], given, given, k=0)
+
+
+def test_anchor_weights_do_not_depend_on_the_map_units():
+    rng = np.random.default_rng(2)
+    given = _trajectory()
+    map_optimal = [exp_se3(rng.normal(0, 0.01, 6)) @ t for t in given]
+    query = _look_at(np.array([1.0, -0.2, -1.8]), np.zeros(3))
+
+    def scaled(pose: np.ndarray, s: float) -> np.ndarray:
+        out = pose.copy()
+        out[:3, 3] *= s
+        return out
+
+    names = [f"v{i}" for i in range(len(given))]
+    _, metres = Anchors(names, given, map_optimal).align_pose(query)
+    big = Anchors(names, [scaled(t, 100) for t in given], [scaled(t, 100) for t in map_optimal])
+    _, centimetres = big.align_pose(scaled(query, 100))
+    assert centimetres.anchors == metres.anchors
+    np.testing.assert_allclose(centimetres.weights, metres.weights, rtol=1e-9)
+    np.testing.assert_allclose(centimetres.translation, 100 * metres.translation, rtol=1e-6)

@@ -26,6 +26,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from logs import _core
 from logs.errors import InputError
@@ -86,9 +87,10 @@ class Anchors:
         self.k, self.max_angle_deg = k, max_angle_deg
         self.centres = np.array([camera_center(p) for p in self.map_optimal])
         self.axes = np.array([p[2, :3] for p in self.map_optimal])  # optical axes in the world frame
-        spacing = np.linalg.norm(self.centres[:, None] - self.centres[None], axis=2)
-        np.fill_diagonal(spacing, np.inf)
-        median_spacing = float(np.median(spacing.min(axis=1))) if len(self.names) > 1 else 0.0
+        median_spacing = 0.0
+        if len(self.names) > 1:  # distance of each anchor to its nearest other anchor (k-d tree: big maps)
+            nearest, _ = cKDTree(self.centres).query(self.centres, k=2)
+            median_spacing = float(np.median(nearest[:, 1]))
         self.eps = max(0.1 * median_spacing, 1e-12)
 
     def align_pose(self, cam_from_world: np.ndarray) -> tuple[np.ndarray, Alignment]:
