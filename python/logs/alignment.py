@@ -17,7 +17,8 @@ PnP does this implicitly: it triangulates with the given poses of the images it 
   anchors, so that the rule is free of the map's units).
 
 Measured on redkitchen (50 mapping views, 50 queries, `scripts/bench_localize.py`): Gauss-Newton's median
-error against the dataset's poses drops from 1.28 cm / 0.43° to about 0.8 cm / 0.25°.
+error against the dataset's poses drops from 1.28 cm / 0.43° to 0.78 cm / 0.26° (PnP: 1.04 cm / 0.37°). A
+10-view map fits its views almost exactly (median offset 0.05 mm) and alignment changes nothing there.
 """
 
 from __future__ import annotations
