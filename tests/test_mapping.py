@@ -13,6 +13,7 @@ from logs import _core
 from logs.coarse import CoarseLocalizer
 from logs.datasets import load_dataset
 from logs.datasets.base import Intrinsics
+from logs.errors import InputError
 from logs.evaluate import pose_errors
 from logs.features import read_grey
 from logs.localize import LocalizeConfig, Localizer
@@ -105,6 +106,12 @@ def test_map_records_where_it_renders_each_mapping_view_best(small_map, tmp_path
     from_old = Localizer(old).refine(frame, coarse)
     assert not from_old["alignment"]["applied"] and "rebuild" in from_old["alignment"]["reason"]
     np.testing.assert_allclose(from_old["cam_from_world"], refined["map_frame_cam_from_world"], atol=1e-12)
+    # A damaged map-optimal pose is named, not used.
+    data["mapping"] = json.loads((out / "map.json").read_text())["mapping"]
+    data["mapping"][1]["map_cam_from_world"][3] = [0, 0, 1, 1]
+    (old / "map.json").write_text(json.dumps(data))
+    with pytest.raises(InputError, match=f"map_cam_from_world of {data['mapping'][1]['name']}"):
+        Localizer(old)
 
 
 def test_resume_continues_from_the_checkpoint(tmp_path, monkeypatch):

@@ -34,9 +34,9 @@ from logs.datasets.images import IMAGE_SUFFIXES, load_color, load_frame_depth, s
 from logs.datasets.split import read_name_list
 from logs.errors import InputError
 from logs.features import read_grey
-from logs.mapdir import GAUSSIANS, MapInfo, write_json_atomic
+from logs.mapdir import GAUSSIANS, MAP_JSON, MapInfo, write_json_atomic
 from logs.mapping import camera_of
-from logs.poses import write_poses
+from logs.poses import check_pose, write_poses
 
 REFINERS = ("gauss-newton", "adam")
 
@@ -102,10 +102,11 @@ class Localizer:
         views = self.info.mapping
         self.anchors = None
         if all(v.map_cam_from_world is not None for v in views):
+            where = self.map_dir / MAP_JSON
             self.anchors = Anchors(
                 [v.name for v in views],
-                [v.pose() for v in views],
-                [np.asarray(v.map_cam_from_world) for v in views],
+                [check_pose(v.pose(), f"{where}: cam_from_world of {v.name}") for v in views],
+                [check_pose(v.map_cam_from_world, f"{where}: map_cam_from_world of {v.name}") for v in views],
             )
 
     def localize_frame(self, frame: Frame) -> QueryResult:
