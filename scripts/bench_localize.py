@@ -19,14 +19,13 @@ from logs.features import read_grey
 from logs.localize import LocalizeConfig, Localizer, query_frames_from_dataset
 
 VARIANTS = {
-    # "map frame": the refined pose as found in the map's own frame, before alignment to the mapping poses.
-    "Adam RGB, map frame": LocalizeConfig(refiner="adam", align=False),
-    "GN RGB, map frame": LocalizeConfig(refiner="gauss-newton", align=False),
     "Adam RGB": LocalizeConfig(refiner="adam"),
     "GN RGB": LocalizeConfig(refiner="gauss-newton"),
     "Adam RGB-D": LocalizeConfig(refiner="adam", use_depth=True),
     "GN RGB-D": LocalizeConfig(refiner="gauss-newton", use_depth=True),
 }
+# The same refinement's pose in the map's own frame, before alignment to the mapping poses (no second run).
+MAP_FRAME = {"Adam RGB": "Adam RGB, map frame", "GN RGB": "GN RGB, map frame"}
 
 
 def main() -> None:
@@ -41,7 +40,7 @@ def main() -> None:
         Path(base.info.dataset_path), base.info.dataset_format, None, base.info
     )[: args.limit]
     truth = {f.name: f.cam_from_world for f in frames}
-    estimates: dict[str, dict] = {"PnP": {}} | {name: {} for name in VARIANTS}
+    estimates: dict[str, dict] = {"PnP": {}} | {name: {} for name in [*MAP_FRAME.values(), *VARIANTS]}
     times: dict[str, list[float]] = {"coarse": []} | {name: [] for name in VARIANTS}
     iterations: dict[str, list[int]] = {name: [] for name in VARIANTS}
     for k, frame in enumerate(frames):
@@ -54,12 +53,16 @@ def main() -> None:
         for name, loc in localizers.items():
             if not coarse.ok:
                 estimates[name][frame.name] = None
+                if name in MAP_FRAME:
+                    estimates[MAP_FRAME[name]][frame.name] = None
                 continue
             t0 = time.perf_counter()
             out = loc.refine(frame, coarse)
             times[name].append(time.perf_counter() - t0)
             iterations[name].append(int(out["iterations"]))
             estimates[name][frame.name] = np.asarray(out["cam_from_world"])
+            if name in MAP_FRAME:
+                estimates[MAP_FRAME[name]][frame.name] = np.asarray(out["map_frame_cam_from_world"])
         print(f"{k + 1}/{len(frames)} {frame.name} coarse={coarse.status}", flush=True)
     results = {name: evaluate(est, truth) for name, est in estimates.items()}
     print(markdown_table(results))

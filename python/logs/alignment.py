@@ -4,9 +4,10 @@ A map trained on posed images is a compromise between its views. When the given 
 consistent with each other (any SLAM or KinectFusion trajectory: on 7-Scenes redkitchen, 50 views), the map
 renders mapping view `i` best not at its given pose `T_i` but at a nearby pose `T̂_i` (its *map-optimal*
 pose; 0.9 cm / 0.36° away there). Even exact poses leave the map's own bias (the demo's room: 0.7 cm).
-Photometric refinement finds a query's pose `T̂_q` in the map's own frame; a user wants it in the frame of the poses they
-gave. Near view `i` the two frames are related by `A_i = T_i⁻¹ T̂_i` (map world → given world), so the query's
-pose in the given frame, as seen from view `i`, is `T̂_q A_i⁻¹ = T̂_q T̂_i⁻¹ T_i` (exactly `T_i` for `q = i`).
+Photometric refinement finds a query's pose `T̂_q` in the map's own frame; a user wants it in the frame of the
+poses they gave. Near view `i` the two frames are related by `A_i = T_i⁻¹ T̂_i` (map world → given world), so
+the query's pose in the given frame, as seen from view `i`, is `T̂_q A_i⁻¹ = T̂_q T̂_i⁻¹ T_i` (exactly `T_i`
+for `q = i`).
 PnP does this implicitly: it triangulates with the given poses of the images it retrieved.
 
 - `map_optimal_poses`: at mapping time, refine every mapping view from its given pose against the finished
@@ -36,9 +37,12 @@ from logs.poses import camera_center, exp_se3, invert, log_se3
 
 
 def map_optimal_poses(
-    gaussians: _core.Gaussians, cameras: Sequence[_core.Camera], colors: Sequence[np.ndarray], poses: Sequence
+    gaussians: _core.Gaussians,
+    cameras: Sequence[_core.Camera],
+    colors: Sequence[np.ndarray],
+    poses: Sequence[np.ndarray],
 ) -> list[np.ndarray]:
-    """The pose at which the map best renders each mapping view: Gauss-Newton refinement from its given pose."""
+    """The pose at which the map best renders each mapping view (Gauss-Newton from its given pose)."""
     out = []
     for camera, color, pose in zip(cameras, colors, poses, strict=True):
         result = _core.refine_pose(gaussians, camera, color, np.asarray(pose), optimizer="gauss-newton")
@@ -48,20 +52,12 @@ def map_optimal_poses(
 
 @dataclass
 class Alignment:
-    """What `align_pose` did for one query: the anchors used, their weights, and the size of the correction."""
+    """What `align_pose` did for one query: the anchors used, their weights, the size of the correction."""
 
     anchors: list[str]
     weights: list[float]
     translation: float  # camera-centre shift, map units
     rotation_deg: float
-
-    def record(self) -> dict:
-        return {
-            "anchors": self.anchors,
-            "weights": self.weights,
-            "translation": self.translation,
-            "rotation_deg": self.rotation_deg,
-        }
 
 
 class Anchors:
@@ -83,11 +79,14 @@ class Anchors:
         if k < 1:
             raise InputError(f"the number of anchors per query must be ≥ 1, got {k}")
         self.names = list(names)
-        self.given = [np.asarray(p, dtype=np.float64) for p in given]
-        self.map_optimal = [np.asarray(p, dtype=np.float64) for p in map_optimal]
         self.k, self.max_angle_deg = k, max_angle_deg
-        self.centres = np.array([camera_center(p) for p in self.map_optimal])
-        self.axes = np.array([p[2, :3] for p in self.map_optimal])  # optical axes in the world frame
+        map_optimal = [np.asarray(p, dtype=np.float64) for p in map_optimal]
+        # A_i⁻¹ = T̂_i⁻¹ T_i: the query's pose seen from view i is T̂_q A_i⁻¹.
+        self.given_from_map = [
+            invert(m) @ np.asarray(g, dtype=np.float64) for m, g in zip(map_optimal, given, strict=True)
+        ]
+        self.centres = np.array([camera_center(p) for p in map_optimal])
+        self.axes = np.array([p[2, :3] for p in map_optimal])  # optical axes in the world frame
         median_spacing = 0.0
         if len(self.names) > 1:  # distance of each anchor to its nearest other anchor (k-d tree: big maps)
             nearest, _ = cKDTree(self.centres).query(self.centres, k=2)
@@ -107,7 +106,7 @@ class Anchors:
         weights /= weights.sum()
         tangent = np.zeros(6)
         for i, w in zip(chosen, weights, strict=True):
-            seen_from_i = pose @ invert(self.map_optimal[i]) @ self.given[i]
+            seen_from_i = pose @ self.given_from_map[i]
             tangent += w * log_se3(seen_from_i @ invert(pose))
         aligned = exp_se3(tangent) @ pose
         shift, turn = pose_errors(aligned, pose)

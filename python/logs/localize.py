@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import argparse
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -100,8 +100,9 @@ class Localizer:
         self.gaussians = _core.Gaussians.load(self.map_dir / GAUSSIANS) if self.config.refine else None
         self.downscale = float(self.config.downscale or self.info.training.get("downscale", 1.0))
         views = self.info.mapping
-        self.anchors = None
-        if all(v.map_cam_from_world is not None for v in views):
+        self.anchors = None  # only what refinement with alignment needs
+        use_anchors = self.config.refine and self.config.align
+        if use_anchors and all(v.map_cam_from_world is not None for v in views):
             where = self.map_dir / MAP_JSON
             self.anchors = Anchors(
                 [v.name for v in views],
@@ -128,7 +129,8 @@ class Localizer:
 
     def refine(self, frame: Frame, coarse: CoarseResult) -> dict:
         """The core's refinement result from the coarse pose, with `cam_from_world` aligned to the mapping
-        poses (`map_frame_cam_from_world`: the refined pose in the map's frame; `alignment`: what was done)."""
+        poses (`map_frame_cam_from_world`: the refined pose in the map's frame; `alignment`: what was
+        done)."""
         color, intrinsics = load_color(frame, self.downscale)
         depth = None
         if self.config.use_depth:
@@ -159,7 +161,7 @@ class Localizer:
         else:
             aligned, info = self.anchors.align_pose(refined)
             out["cam_from_world"] = aligned
-            out["alignment"] = {"applied": True} | info.record()
+            out["alignment"] = {"applied": True} | asdict(info)
         return out
 
 
