@@ -12,7 +12,6 @@ per-stage query timings. Not a test: it takes minutes.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import tempfile
 import time
@@ -23,6 +22,7 @@ import numpy as np
 
 from logs.coarse import CoarseConfig, CoarseLocalizer
 from logs.datasets import load_dataset
+from logs.fileio import write_json
 from logs.retrieval import build_retrieval_index
 from logs.sfm import SfmConfig, triangulate
 
@@ -119,7 +119,7 @@ def main() -> None:
         print(f"  {key[5:]:<10} {np.median(values):8.1f}  [{values.max():.1f}]")
     print(f"median inliers: {np.median([r['inliers'] for r in rows]):.0f}")
     if args.json:
-        args.json.write_text(json.dumps(rows, indent=1))
+        write_json(args.json, rows)
 
 
 if __name__ == "__main__":

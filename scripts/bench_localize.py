@@ -16,6 +16,7 @@ import numpy as np
 
 from logs.evaluate import evaluate, markdown_table
 from logs.features import read_grey
+from logs.fileio import write_json
 from logs.localize import LocalizeConfig, Localizer, query_frames_from_dataset
 
 VARIANTS = {
@@ -71,7 +72,7 @@ def main() -> None:
     print("median iterations:", {k: float(np.median(v)) for k, v in iterations.items() if v})
     if args.json:
         out = {name: r.to_dict() for name, r in results.items()} | {"median_seconds": medians}
-        args.json.write_text(json.dumps(out, indent=2))
+        write_json(args.json, out)
 
 
 if __name__ == "__main__":

@@ -14,7 +14,6 @@ For every `--step`-th mapping view and query view:
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
@@ -24,8 +23,9 @@ from logs.datasets import load_dataset
 from logs.datasets.base import Frame
 from logs.datasets.images import load_color
 from logs.evaluate import pose_errors
+from logs.fileio import write_json
 from logs.localize import query_frames_from_dataset
-from logs.mapdir import GAUSSIANS, MapInfo
+from logs.mapdir import Map
 from logs.mapping import camera_of
 from logs.perturb import apply_perturbation, tangent_from_motion
 
@@ -56,9 +56,8 @@ def main() -> None:
     parser.add_argument("--perturb-deg", type=float, default=0.5)
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
-    info = MapInfo.load(args.map_dir)
-    gaussians = _core.Gaussians.load(args.map_dir / GAUSSIANS)
-    downscale = float(info.training.get("downscale", 1.0))
+    map_ = Map.load(args.map_dir)
+    info, gaussians, downscale = map_.info, map_.gaussians, map_.info.downscale
     by_name = load_dataset(Path(info.dataset_path), info.dataset_format, **info.dataset_options).by_name()
     groups = {
         "mapping": [by_name[v.name] for v in info.mapping],
@@ -100,7 +99,7 @@ def main() -> None:
             f"{s['median_error_from_perturbed_deg']:.3f}° (medians)"
         )
     if args.json:
-        args.json.write_text(json.dumps(summary, indent=2))
+        write_json(args.json, summary)
 
 
 if __name__ == "__main__":

@@ -428,7 +428,7 @@ def test_nerfstudio_distortion(tmp_path: Path) -> None:
 
 def test_nerfstudio_bad_json(tmp_path: Path) -> None:
     (tmp_path / "transforms.json").write_text('{"frames": [\n{"file_path": 1,}\n]}')
-    with pytest.raises(DatasetError, match=r"transforms.json:2: invalid JSON"):
+    with pytest.raises(InputError, match=r"transforms.json:2: the transforms file is not valid JSON"):
         load_dataset(tmp_path, "nerfstudio")
 
 

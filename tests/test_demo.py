@@ -30,7 +30,7 @@ def test_demo_localizes_the_synthetic_queries_and_writes_the_report(tmp_path):
     for name in ("poses_pnp.txt", "poses_gauss_newton.txt", "diagnostics_adam.json"):
         assert (tmp_path / name).is_file(), name
     # Exact poses: alignment corrects only the bias of this short-trained map at its own views (cm-level).
-    for record in json.loads((tmp_path / "diagnostics_gauss_newton.json").read_text()):
+    for record in json.loads((tmp_path / "diagnostics_gauss_newton.json").read_text())["queries"]:
         alignment = record["refinement"]["alignment"]
         assert alignment["applied"] and len(alignment["anchors"]) == 3, alignment
         assert alignment["translation"] < 0.03, alignment

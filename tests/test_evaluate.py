@@ -15,6 +15,7 @@ from scipy.spatial.transform import Rotation
 from logs import evaluate as ev
 from logs import poses
 from logs.errors import InputError
+from logs.fileio import REGISTRY
 
 
 def pose_with_center(rotmat: np.ndarray, center) -> np.ndarray:
@@ -288,7 +289,7 @@ def test_write_query_csv(tmp_path):
     assert [r["status"] for r in rows] == ["ok", "ok", "ok", "failed", "missing"]
     assert float(rows[1]["t_err"]) == result.records[1].t_err  # full precision
     assert float(rows[3]["t_err"]) == math.inf and rows[4]["r_err_deg"] == "inf"
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["queries.csv"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [REGISTRY, "queries.csv"]
 
 
 def test_markdown_table_side_by_side():

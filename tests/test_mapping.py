@@ -121,12 +121,16 @@ def test_resume_continues_from_the_checkpoint(tmp_path, monkeypatch):
 
     out = tmp_path / "m"
     config = MapConfig(iterations=120, downscale=8, pseudo_views_per_pair=0, checkpoint_every=50)
-    real_train = mapping.train
+    real_train, real_save = mapping.train, mapping.save_checkpoint
 
-    def interrupted(gaussians, views, cfg, workdir, start=0):
-        # Run 60 iterations (checkpoint at 50), then die like a killed process.
-        real_train(gaussians, views, MapConfig(**{**cfg.__dict__, "iterations": 60}), workdir, start)
-        raise KeyboardInterrupt
+    def interrupted(gaussians, views, cfg, workdir, start=0, fingerprint=None):
+        # Train towards 120 iterations, die like a killed process after the checkpoint at 50.
+        def stop_after_checkpoint(*args):
+            real_save(*args)
+            raise KeyboardInterrupt
+
+        monkeypatch.setattr(mapping, "save_checkpoint", stop_after_checkpoint)
+        real_train(gaussians, views, cfg, workdir, start, fingerprint)
 
     monkeypatch.setattr(mapping, "train", interrupted)
     with pytest.raises(KeyboardInterrupt):
@@ -134,6 +138,7 @@ def test_resume_continues_from_the_checkpoint(tmp_path, monkeypatch):
     assert not out.exists(), "an interrupted run must not leave a finished-looking map"
     assert (tmp_path / "m.partial" / "checkpoint" / "state.json").is_file()
     monkeypatch.setattr(mapping, "train", real_train)
+    monkeypatch.setattr(mapping, "save_checkpoint", real_save)
     info = build_map(
         REDKITCHEN, "7scenes", out, config, split={"train_count": 3}, dataset_options={}, resume=True
     )
@@ -170,7 +175,7 @@ def test_map_cli_rejects_a_negative_depth_weight_before_any_work(tmp_path, capsy
     out = tmp_path / "map"
     argv = ["map", str(REDKITCHEN), "--format", "7scenes", "--out", str(out), "--lambda-depth", "-1"]
     assert main(argv) == 2
-    assert "--lambda-depth must be a finite number >= 0, got -1.0" in capsys.readouterr().err
+    assert "argument --lambda-depth: must be a finite number >= 0, got '-1'" in capsys.readouterr().err
     assert not out.exists() and not (tmp_path / "map.partial").exists()
 
 

@@ -12,6 +12,7 @@ from scipy.spatial.transform import Rotation
 
 from logs import poses
 from logs.errors import InputError
+from logs.fileio import REGISTRY
 
 
 def random_rotations(n: int, seed: int = 0) -> np.ndarray:
@@ -288,7 +289,7 @@ def test_write_poses_rejects_non_rigid_pose_and_keeps_old_file(tmp_path):
     with pytest.raises(InputError):
         poses.write_poses(path, {"a": np.full((4, 4), np.nan)})
     assert path.read_text() == before
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["poses.txt"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [REGISTRY, "poses.txt"]
 
 
 def test_write_poses_is_atomic_on_failure(tmp_path, monkeypatch):
@@ -303,7 +304,7 @@ def test_write_poses_is_atomic_on_failure(tmp_path, monkeypatch):
     with pytest.raises(OSError, match="disk full"):
         poses.write_poses(path, {"b": np.eye(4)})
     assert path.read_text() == before
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["poses.txt"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [REGISTRY, "poses.txt"]
 
 
 def test_read_poses_comments_blank_lines_and_normalisation(tmp_path):

@@ -116,11 +116,11 @@ def test_custom_intrinsics_downscale_and_bare_ply(map_dir, tmp_path, monkeypatch
         (["--pose-file", "{tmp}/none.txt", "--name", "x"], "pose file not found"),
         (["--view", "view-000", "--intrinsics", "1 1 1 1"], "--intrinsics and --size go together"),
         (["--view", "view-000", "--intrinsics", "1 1 1 1", "--size", "12"], "--size must look like"),
-        (["--view", "view-000", "--downscale", "0.5"], "--downscale must be >= 1"),
+        (["--view", "view-000", "--downscale", "0.5"], "argument --downscale: must be a number >= 1"),
         (["--view", "view-000", "--colormap"], "--colormap is for --output depth"),
         (["--view", "view-000", "--output", "depth", "--colormap", "nocmap"], "unknown colormap"),
         (["--view", "view-000", "--out", "{tmp}/x.jpg"], "must be a .png"),
-        (["--view", "view-000", "--out", "{tmp}/no/such/x.png"], "folder not found"),
+        (["--view", "view-000", "--out", "{tmp}/no/such/x.png"], "such does not exist"),
     ],
 )
 def test_bad_input_exits_2_with_message_and_no_file(map_dir, tmp_path, monkeypatch, capsys, args, message):

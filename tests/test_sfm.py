@@ -12,7 +12,8 @@ from redkitchen_frames import AVAILABLE, MISSING_REASON, half_size_frame
 from logs.datasets.base import Frame
 from logs.datasets.images import load_frame_depth
 from logs.errors import InputError
-from logs.features import FEATURES_FILE, load_features
+from logs.features import load_features
+from logs.mapdir import FEATURES
 from logs.sfm import SfmConfig, load_sparse_model, select_pairs, triangulate
 
 MAP_INDICES = [0, 20, 40, 60, 80, 100]
@@ -41,7 +42,7 @@ def project(frame: Frame, points: np.ndarray) -> np.ndarray:
 
 def test_points_reproject_into_their_images(frames, built):
     map_dir, model = built
-    features = load_features(map_dir / FEATURES_FILE)
+    features = load_features(map_dir / FEATURES)
     assert model.num_points > 300
     errors = []
     for t in range(len(model.track_point)):
@@ -65,7 +66,7 @@ def test_two_view_tracks_are_kept(frames, built):
     lengths = model.track_lengths()
     assert lengths.min() >= 2
     assert np.sum(lengths == 2) > 0.2 * model.num_points
-    features = load_features(map_dir / FEATURES_FILE)
+    features = load_features(map_dir / FEATURES)
     dropped = triangulate(
         frames, map_dir.parent / "dropped", replace(CONFIG, keep_two_view_tracks=False), features=features
     )
@@ -84,7 +85,7 @@ def test_model_on_disk_has_fixed_poses_and_round_trips(frames, built):
         pose[:3] = image.cam_from_world().matrix()
         np.testing.assert_allclose(pose, frame.cam_from_world, atol=1e-9)
     # the flat tracks agree with COLMAP's per-image point2D -> point3D links
-    features = load_features(map_dir / FEATURES_FILE)
+    features = load_features(map_dir / FEATURES)
     maps = model.point_of_keypoint([len(features[f.name]) for f in frames])
     point_ids = sorted(reconstruction.points3D)
     for index in range(len(frames)):
@@ -101,7 +102,7 @@ def test_model_on_disk_has_fixed_poses_and_round_trips(frames, built):
 
 def test_features_file_matches_frames(frames, built):
     map_dir, _ = built
-    features = load_features(map_dir / FEATURES_FILE)
+    features = load_features(map_dir / FEATURES)
     assert list(features) == [f.name for f in frames]
     for f in features.values():
         assert f.keypoints.shape[1] == 2 and f.descriptors.dtype == np.uint8
@@ -110,7 +111,7 @@ def test_features_file_matches_frames(frames, built):
 
 def test_depth_points_back_project_keypoints(frames, built, tmp_path):
     map_dir, model = built
-    features = load_features(map_dir / FEATURES_FILE)
+    features = load_features(map_dir / FEATURES)
     with_depth = triangulate(
         frames, tmp_path / "depth", replace(CONFIG, depth_points=True), features=features
     )
@@ -153,7 +154,7 @@ def test_bad_input_raises(frames, tmp_path):
 
 def test_ransac_verification_gives_a_similar_model(frames, built, tmp_path):
     map_dir, model = built
-    features = load_features(map_dir / FEATURES_FILE)
+    features = load_features(map_dir / FEATURES)
     ransac = triangulate(frames, tmp_path, replace(CONFIG, verification="ransac"), features=features)
     assert 0.7 * model.num_points < ransac.num_points < 1.3 * model.num_points
     assert np.median(ransac.errors) < 1.0

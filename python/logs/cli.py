@@ -1,17 +1,31 @@
 """`python -m logs <command>`: one sub-command per pipeline stage.
 
 Each command lives in its own module, which provides `add_arguments(parser)` and `run(args) -> int`.
-Errors a user can cause (`LogsError`, `FileNotFoundError`) print one clear line and exit with status 2;
-nothing is left half-written because every stage writes its outputs atomically.
+Errors a user can cause (a bad option, `LogsError`, a missing file or any other `OSError`, running out of
+memory) print one line, ``logs <command>: error: ...``, and exit with status 2; Ctrl-C (SIGINT) exits with 130
+and SIGTERM with 143, each after one line. Nothing is left half-written because every stage writes its outputs
+atomically (`logs.fileio`); an interrupted `logs map` or `logs localize` keeps what it finished for --resume.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
+from types import FrameType
+from typing import NoReturn
 
-from logs.errors import LogsError
+from logs.errors import LogsError, Terminated
+
+
+class Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line (and exit status 2), like every other error of logs."""
+
+    def error(self, message: str) -> NoReturn:
+        name = self.prog.removeprefix("python -m ")  # "logs map": the same prefix as every other error
+        self.exit(2, f"{name}: error: {message} (see --help)\n")
+
 
 # command name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -24,8 +38,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m logs", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    parser = Parser(prog="python -m logs", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=Parser)
     for name, (module_name, help_text) in COMMANDS.items():
         module = importlib.import_module(module_name)
         command = sub.add_parser(name, help=help_text, description=(module.__doc__ or help_text).strip())
@@ -34,16 +48,33 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _terminate(signum: int, frame: FrameType | None) -> None:
+    raise Terminated(signum)
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as done:  # --help, or a bad option (already reported in one line)
+        return done.code if isinstance(done.code, int) else 2
+    # After the imports: pycolmap's logging installs a handler that prints a C++ stack trace on SIGTERM.
+    previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         return int(args.run(args) or 0)
-    except (LogsError, FileNotFoundError) as err:
+    except (LogsError, OSError) as err:
         print(f"logs {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    except MemoryError:
+        print(f"logs {args.command}: error: out of memory", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"logs {args.command}: interrupted", file=sys.stderr)
         return 130
+    except Terminated:
+        print(f"logs {args.command}: terminated", file=sys.stderr)
+        return 143
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

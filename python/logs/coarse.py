@@ -27,7 +27,7 @@ from __future__ import annotations
 import os
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pycolmap
@@ -35,16 +35,17 @@ import pycolmap
 from .datasets.base import Frame, Intrinsics
 from .errors import InputError
 from .features import (
-    FEATURES_FILE,
     Features,
     SiftConfig,
     extract_sift,
-    load_features,
     match_mutual_nn,
     read_grey,
 )
 from .retrieval import RetrievalIndex
-from .sfm import SparseModel, colmap_camera, load_sparse_model, matrix_from_rigid3d
+from .sfm import SparseModel, colmap_camera, matrix_from_rigid3d
+
+if TYPE_CHECKING:
+    from .mapdir import Map
 
 STATUS_OK = "ok"
 STATUS_FAILED = "failed"
@@ -133,14 +134,16 @@ class CoarseLocalizer:
 
     @staticmethod
     def load(map_dir: str | os.PathLike[str], config: CoarseConfig | None = None) -> CoarseLocalizer:
-        """Load ``sparse/``, ``features.npz`` and ``retrieval.npz`` from a map directory."""
-        map_dir = Path(map_dir)
-        return CoarseLocalizer(
-            load_sparse_model(map_dir),
-            load_features(map_dir / FEATURES_FILE),
-            RetrievalIndex.load(map_dir),
-            config,
-        )
+        """Load ``sparse/``, ``features.npz`` and ``retrieval.npz`` from a map directory (or a folder with just
+        those parts)."""
+        from .mapdir import Map
+
+        return CoarseLocalizer.from_map(Map.parts(map_dir), config)
+
+    @staticmethod
+    def from_map(map_: Map, config: CoarseConfig | None = None) -> CoarseLocalizer:
+        """The coarse localizer of a loaded `Map` (its sparse model, features and retrieval index)."""
+        return CoarseLocalizer(map_.sparse_model(), map_.features(), map_.retrieval(), config)
 
     def localize_frame(self, frame: Frame) -> CoarseResult:
         """`localize` the frame's image with its intrinsics (its pose is not used)."""

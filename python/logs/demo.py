@@ -15,16 +15,19 @@ from pathlib import Path
 
 import numpy as np
 
-from logs import _core
 from logs.datasets import load_dataset, select_split
+from logs.errors import InputError
 from logs.evaluate import EvalResult, evaluate, markdown_table
-from logs.localize import LocalizeConfig, Localizer, localize_all
-from logs.mapdir import GAUSSIANS, write_json_atomic
+from logs.fileio import OutputDir, write_json
+from logs.localize import LocalizeConfig, Localizer, diagnostics_document, localize_all
+from logs.mapdir import Map
 from logs.mapping import MapConfig, build_map
+from logs.options import int_in, positive_int
 from logs.poses import write_poses
 from logs.report import OverlaySource, write_report
 from logs.synthetic import write_dataset
 
+MAX_MAPPING = 40  # the room's trajectory is sampled for at most this many mapping views
 METHODS = {
     "PnP": LocalizeConfig(refine=False),
     "Adam": LocalizeConfig(refiner="adam"),
@@ -33,7 +36,12 @@ METHODS = {
 
 
 def run_demo(out: Path, *, num_mapping: int = 10, iterations: int = 1500) -> dict[str, EvalResult]:
-    out = Path(out)
+    """The demo into ``out``: absent, an empty folder, or the folder of an earlier demo (nothing else)."""
+    if not 2 <= num_mapping <= MAX_MAPPING:
+        raise InputError(f"--mapping-images must be from 2 to {MAX_MAPPING}, got {num_mapping}")
+    if iterations < 1:
+        raise InputError(f"--iterations must be >= 1, got {iterations}")
+    out = OutputDir(out, "demo").open_in_place()
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     print(f"[1/4] rendering the synthetic dataset into {out / 'dataset'}")
@@ -62,7 +70,9 @@ def run_demo(out: Path, *, num_mapping: int = 10, iterations: int = 1500) -> dic
         slug = method.lower().replace("-", "_")
         write_poses(out / f"poses_{slug}.txt", {n: p for n, p in estimates.items() if p is not None})
         diagnostics[method] = [r.record() for r in located]
-        write_json_atomic(out / f"diagnostics_{slug}.json", diagnostics[method])
+        write_json(
+            out / f"diagnostics_{slug}.json", diagnostics_document({"demo": method}, diagnostics[method])
+        )
 
     print("[4/4] writing the report")
     t0 = time.perf_counter()
@@ -78,7 +88,7 @@ def run_demo(out: Path, *, num_mapping: int = 10, iterations: int = 1500) -> dic
         out / "report",
         results,
         summary_markdown=table,
-        gaussians=_core.Gaussians.load(out / "map" / GAUSSIANS),
+        gaussians=Map.load(out / "map").gaussians,
         overlay_sources=overlay_sources,
         overlay_method="Gauss-Newton",
         notes=[
@@ -106,8 +116,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--out", type=Path, default=Path("logs-demo"), help="output folder (default ./logs-demo)"
     )
-    parser.add_argument("--mapping-images", type=int, default=10)
-    parser.add_argument("--iterations", type=int, default=1500)
+    parser.add_argument(
+        "--mapping-images", type=int_in(2, MAX_MAPPING), default=10, help="mapping views of the room (10)"
+    )
+    parser.add_argument("--iterations", type=positive_int, default=1500, help="training iterations (1500)")
 
 
 def run(args: argparse.Namespace) -> int:

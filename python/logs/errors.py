@@ -17,3 +17,12 @@ class DatasetError(InputError):
 
 class MapFormatError(InputError):
     """A map file (e.g. a Gaussian PLY) is malformed or truncated."""
+
+
+class OutputError(LogsError, OSError):
+    """An output cannot be written: its folder is missing or read-only, or it would replace a file or folder
+    that logs did not write."""
+
+
+class Terminated(BaseException):  # noqa: N818 - named for the signal, like KeyboardInterrupt
+    """SIGTERM arrived: unwinds like KeyboardInterrupt (partial outputs are kept as on Ctrl-C)."""

@@ -31,7 +31,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import InputError
-from .poses import camera_center, check_pose, rotation_angle, write_text_atomic
+from .fileio import write_text
+from .poses import camera_center, check_pose, rotation_angle
 
 # (key, translation threshold in metres, rotation threshold in degrees), the paper's recall thresholds.
 RECALL_THRESHOLDS: tuple[tuple[str, float, float], ...] = (
@@ -184,7 +185,7 @@ def write_query_csv(path: str | os.PathLike[str], records: Sequence[QueryRecord]
     writer.writerow(["name", "status", "t_err", "r_err_deg"])
     for r in sorted(records, key=lambda r: r.name):
         writer.writerow([r.name, r.status, repr(float(r.t_err)), repr(float(r.r_err))])
-    write_text_atomic(path, buffer.getvalue())
+    write_text(path, buffer.getvalue())
 
 
 # translation_unit -> (factor from metres / NeRF units, label)

@@ -57,8 +57,10 @@ from logs.datasets import READERS, Dataset, Frame, load_dataset, select_split, s
 from logs.datasets.split import read_name_list
 from logs.errors import InputError
 from logs.evaluate import LLFF_SUCCESS_THRESHOLDS, EvalResult, evaluate, markdown_table, success_rate
-from logs.mapdir import GAUSSIANS, MapInfo
-from logs.poses import read_poses, write_text_atomic
+from logs.fileio import check_distinct, check_output_file, is_inside, read_json, write_json, write_text
+from logs.mapdir import Map, MapInfo
+from logs.poses import read_poses
+from logs.report import report_output
 
 COARSE_LABEL = "PnP"
 REFINED_LABEL = "refined"
@@ -243,10 +245,7 @@ def load_diagnostics(path: str | Path) -> Diagnostics:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"diagnostics file not found: {path}")
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise InputError(f"{path}: not valid JSON ({err})") from None
+    data = read_json(path, "diagnostics file")
     if isinstance(data, dict) and isinstance(data.get("queries"), list):
         data = data["queries"]
     raw: dict[str, dict] = {}
@@ -536,15 +535,38 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def check_outputs(args: argparse.Namespace) -> None:
+    """Before any work: the outputs are distinct, none is an input, each can be written (and replaced)."""
+    outputs = {"--csv": args.csv, "--json": args.json, "--markdown": args.markdown}
+    gt = args.gt if args.gt is not None and Path(args.gt).is_file() else None
+    check_distinct(
+        outputs,
+        inputs={
+            "pose file": args.poses,
+            "--gt pose file": gt,
+            "--diagnostics": args.diagnostics,
+            "--query-list": args.query_list,
+        },
+        input_dirs={"map": args.map, "--report folder": args.report},
+    )
+    for flag, path in outputs.items():
+        if path is not None:
+            check_output_file(path, flag)
+    if args.report is not None:
+        report_output(args.report).check()
+        inputs = [args.poses, gt, args.diagnostics, args.query_list, args.map, args.gt]
+        for path in (p for p in inputs if p is not None):
+            if Path(args.report).exists() and is_inside(Path(path), Path(args.report)):
+                raise InputError(f"--report {args.report} would be replaced but holds the input {path}")
+
+
 def run(args: argparse.Namespace) -> int:
+    check_outputs(args)
     if args.protocol == "perturb":
         return _run_perturb(args)
     if args.poses is None or args.gt is None:
         raise InputError("evaluating a pose file needs POSES.txt and --gt")
     # Read and check everything first; write nothing until the evaluation succeeded.
-    for flag, path in (("--csv", args.csv), ("--json", args.json), ("--markdown", args.markdown)):
-        if path is not None and not Path(path).parent.is_dir():
-            raise FileNotFoundError(f"{flag}: folder not found: {Path(path).parent}")
     if args.query_list is not None and not args.query_list.is_file():
         raise FileNotFoundError(f"query list not found: {args.query_list}")
     if not args.poses.is_file():
@@ -552,7 +574,7 @@ def run(args: argparse.Namespace) -> int:
     if args.map is not None and args.report is None:
         print("logs eval: note: --map is only used for the --report overlays", file=sys.stderr)
 
-    map_info = MapInfo.load(args.map) if args.map is not None else None
+    map_info = Map.load(args.map).info if args.map is not None else None
 
     gt = load_ground_truth(
         args.gt, args.dataset_format, args.query_list, dataset_options=_map_options(map_info, args)
@@ -597,11 +619,11 @@ def run(args: argparse.Namespace) -> int:
 
     sys.stdout.write(markdown)
     if args.markdown is not None:
-        write_text_atomic(args.markdown, markdown)
+        write_text(args.markdown, markdown)
     if args.json is not None:
-        write_text_atomic(args.json, summary_json)
+        write_text(args.json, summary_json)
     if args.csv is not None:
-        write_text_atomic(args.csv, csv_text)
+        write_text(args.csv, csv_text)
     if args.report is not None:
         _write_report(args, evaluation, markdown, summary_json, csv_text, gt, map_info)
     return 0
@@ -673,9 +695,7 @@ def _write_report(
                         frame.image_path, frame.intrinsics, estimates[name], mask_path=mask
                     )
             if sources:
-                from logs import _core
-
-                gaussians = _core.Gaussians.load(Path(args.map) / GAUSSIANS)
+                gaussians = Map.load(args.map).gaussians
     files = report.write_report(
         args.report,
         evaluation.results,
@@ -739,7 +759,7 @@ def _run_perturb(args: argparse.Namespace) -> int:
     markdown = "\n".join(rows) + "\n"
     sys.stdout.write(markdown)
     if args.markdown is not None:
-        write_text_atomic(args.markdown, markdown)
+        write_text(args.markdown, markdown)
     if args.json is not None:
-        write_text_atomic(args.json, json.dumps(summary, indent=2, allow_nan=False) + "\n")
+        write_json(args.json, summary)
     return 0

@@ -19,18 +19,17 @@ from __future__ import annotations
 
 import contextlib
 import os
-import tempfile
+import zipfile
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pycolmap
 
-from .errors import InputError
-
-FEATURES_FILE = "features.npz"  # name of the feature file inside a map directory
+from .datasets.images import decode_image
+from .errors import InputError, MapFormatError
+from .fileio import atomic_path
 
 
 @dataclass(frozen=True)
@@ -97,12 +96,7 @@ def colmap_log_level(verbose: bool) -> Iterator[None]:
 
 def read_grey(path: str | os.PathLike[str]) -> np.ndarray:
     """An image file as a grey ``[H, W]`` float32 array in ``[0, 1]`` (Rec. 601 weights)."""
-    image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-    if image is None:
-        if not Path(path).exists():
-            raise FileNotFoundError(f"image not found: {path}")
-        raise InputError(f"cannot decode image: {path}")
-    return image.astype(np.float32) / 255.0
+    return decode_image(Path(path), "grey").astype(np.float32) / 255.0
 
 
 def extract_sift(image: np.ndarray, config: SiftConfig | None = None) -> Features:
@@ -213,27 +207,44 @@ def save_features(path: str | os.PathLike[str], features: Mapping[str, Features]
         "orientations": cat("orientations", (0,), np.float32),
         "descriptors": cat("descriptors", (0, 128), np.uint8),
     }
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp, tmp.open("wb") as f:
+        np.savez(f, **arrays)
 
 
 def load_features(path: str | os.PathLike[str]) -> dict[str, Features]:
-    """Read a feature file written by `save_features`."""
+    """Read a feature file written by `save_features`; a damaged one raises `MapFormatError` naming it."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"feature file not found: {path}")
-    with np.load(path) as data:
-        names = [str(n) for n in data["names"]]
-        offsets = np.concatenate([[0], np.cumsum(data["counts"])])
-        kp, sc, ori, desc = data["keypoints"], data["scales"], data["orientations"], data["descriptors"]
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {
+                k: data[k] for k in ("names", "counts", "keypoints", "scales", "orientations", "descriptors")
+            }
+    except KeyError as err:
+        raise MapFormatError(f"{path}: damaged feature file (no array {err})") from None
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
+        raise MapFormatError(f"{path}: damaged feature file ({err})") from None
+    names, counts = arrays["names"], arrays["counts"]
+    kp, sc, ori, desc = (arrays[k] for k in ("keypoints", "scales", "orientations", "descriptors"))
+    total = len(kp)
+    problems = [
+        (names.ndim != 1 or names.dtype.kind != "U", "names must be a list of strings"),
+        (len(set(names.tolist())) != len(names), "two images share a name"),
+        (counts.shape != names.shape or counts.dtype.kind not in "iu" or (counts < 0).any(), "bad counts"),
+        (int(counts.sum()) != total, f"counts add up to {int(counts.sum())}, there are {total} keypoints"),
+        (kp.shape != (total, 2) or not np.isfinite(kp).all(), "keypoints must be finite [N, 2]"),
+        (sc.shape != (total,) or ori.shape != (total,), "scales and orientations must be [N]"),
+        (desc.shape != (total, 128) or desc.dtype != np.uint8, "descriptors must be uint8 [N, 128]"),
+    ]
+    for bad, problem in problems:
+        if bad:
+            raise MapFormatError(f"{path}: damaged feature file ({problem})")
+    offsets = np.concatenate([[0], np.cumsum(counts)])
     out: dict[str, Features] = {}
-    for i, name in enumerate(names):
+    for i, name in enumerate(names.tolist()):
         s = slice(int(offsets[i]), int(offsets[i + 1]))
-        out[name] = Features(kp[s], sc[s], ori[s], desc[s])
+        out[name] = Features(
+            kp[s].astype(np.float32), sc[s].astype(np.float32), ori[s].astype(np.float32), desc[s]
+        )
     return out

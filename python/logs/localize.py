@@ -9,15 +9,22 @@ when refinement does not lower the photometric cost (`accepted: false`). The ref
 the frame of the mapping poses around it (`logs.alignment`; `--no-align` keeps the map's own frame); the
 diagnostics keep both and name the mapping views used.
 
-Outputs: the pose file (`name qw qx qy qz tx ty tz`, cam_from_world, sorted by name) and a JSON list of
-per-query records (status, reason, retrieved images, inliers, coarse and final pose, costs, iterations,
-covariance, time per stage), both written atomically.
+Outputs: the pose file (`name qw qx qy qz tx ty tz`, cam_from_world, sorted by name) and the diagnostics, a
+JSON object (`DIAGNOSTICS_FORMAT`: the map, the settings, and a ``queries`` list of per-query records: status,
+reason, retrieved images, inliers, coarse and final pose, costs, iterations, covariance, time per stage). Both
+are rewritten atomically after every query (`ResultWriter`), so they are valid at every moment and an
+interrupted batch keeps what it finished; ``--resume`` (with ``--diagnostics``) skips the queries already
+recorded, after checking that the map and settings are the ones they were made with. Every query image is
+read and checked before the first query runs.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
+import json
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -28,17 +35,27 @@ from logs import _core
 from logs.alignment import Anchors
 from logs.coarse import CoarseConfig, CoarseLocalizer, CoarseResult
 from logs.datasets import load_dataset, select_split
-from logs.datasets._common import list_images
+from logs.datasets._common import image_size, list_images
 from logs.datasets.base import Frame, Intrinsics
-from logs.datasets.images import IMAGE_SUFFIXES, load_color, load_frame_depth, strip_image_suffix
+from logs.datasets.images import (
+    IMAGE_SUFFIXES,
+    decode_image,
+    load_color,
+    load_frame_depth,
+    strip_image_suffix,
+)
 from logs.datasets.split import read_name_list
 from logs.errors import InputError
 from logs.features import read_grey
-from logs.mapdir import GAUSSIANS, MAP_JSON, MapInfo, write_json_atomic
+from logs.fileio import check_distinct, check_output_file, read_bytes, read_json, write_json
+from logs.mapdir import MAP_JSON, Map, MapInfo
 from logs.mapping import camera_of
-from logs.poses import check_pose, write_poses
+from logs.options import float_at_least, positive_int
+from logs.poses import write_poses
 
 REFINERS = ("gauss-newton", "adam")
+DIAGNOSTICS_FORMAT = "logs-localize-diagnostics"
+DIAGNOSTICS_VERSION = 1
 
 
 @dataclass
@@ -90,25 +107,40 @@ class QueryResult:
 class Localizer:
     """Localizes query images against one map directory (loads it once)."""
 
-    def __init__(self, map_dir: Path, config: LocalizeConfig | None = None) -> None:
-        self.map_dir = Path(map_dir)
+    def __init__(self, map_dir: Path | Map, config: LocalizeConfig | None = None) -> None:
+        self.map = map_dir if isinstance(map_dir, Map) else Map.load(map_dir)
+        self.map_dir = self.map.path
         self.config = config or LocalizeConfig()
         if self.config.refiner not in REFINERS:
             raise InputError(f"unknown refiner {self.config.refiner!r}; choose one of {', '.join(REFINERS)}")
-        self.info = MapInfo.load(self.map_dir)
-        self.coarse = CoarseLocalizer.load(self.map_dir, self.config.coarse)
-        self.gaussians = _core.Gaussians.load(self.map_dir / GAUSSIANS) if self.config.refine else None
-        self.downscale = float(self.config.downscale or self.info.training.get("downscale", 1.0))
+        if self.config.downscale is not None and not self.config.downscale >= 1.0:
+            raise InputError(f"the refinement downscale must be >= 1, got {self.config.downscale}")
+        self.map.require("sparse", "features", "retrieval", *(("gaussians",) if self.config.refine else ()))
+        self.info: MapInfo = self.map.info
+        self.coarse = CoarseLocalizer.from_map(self.map, self.config.coarse)
+        self.gaussians = self.map.gaussians if self.config.refine else None
+        self.downscale = float(self.config.downscale or self.info.downscale)
         views = self.info.mapping
-        self.anchors = None  # only what refinement with alignment needs
+        self.anchors = None  # only what refinement with alignment needs (poses checked by `Map.load`)
         use_anchors = self.config.refine and self.config.align
         if use_anchors and all(v.map_cam_from_world is not None for v in views):
-            where = self.map_dir / MAP_JSON
             self.anchors = Anchors(
-                [v.name for v in views],
-                [check_pose(v.pose(), f"{where}: cam_from_world of {v.name}") for v in views],
-                [check_pose(v.map_cam_from_world, f"{where}: map_cam_from_world of {v.name}") for v in views],
+                [v.name for v in views], [v.pose() for v in views], [v.map_cam_from_world for v in views]
             )
+
+    def settings(self) -> dict:
+        """What a result depends on besides the query: the map (its path and map.json) and the settings."""
+        map_json = read_bytes(self.map_dir / MAP_JSON, MAP_JSON)
+        return json.loads(
+            json.dumps(
+                {
+                    "map": str(self.map_dir.resolve()),
+                    "map_json_sha256": hashlib.sha256(map_json).hexdigest(),
+                    "config": asdict(self.config),
+                    "downscale": self.downscale,
+                }
+            )
+        )
 
     def localize_frame(self, frame: Frame) -> QueryResult:
         """Coarse pose, then refinement, of one query frame (its own pose, if any, is not used)."""
@@ -193,21 +225,131 @@ def query_frames_from_images(folder: Path, intrinsics_text: str) -> list[Frame]:
         fx, fy, cx, cy = (float(v) for v in intrinsics_text.split())
     except ValueError as err:
         raise InputError(f'--intrinsics must be "fx fy cx cy", got {intrinsics_text!r}') from err
+    if not (np.isfinite([fx, fy, cx, cy]).all() and fx > 0 and fy > 0):
+        raise InputError(
+            f"--intrinsics: focal lengths must be positive and every value finite, got {intrinsics_text!r}"
+        )
     frames = []
     for path in list_images(folder):
-        h, w = read_grey(path).shape
+        w, h = image_size(path)
         frames.append(Frame(path.stem, path, Intrinsics(fx, fy, cx, cy, w, h), np.eye(4)))
     if not frames:
         raise InputError(f"{folder}: no images ({', '.join(IMAGE_SUFFIXES)})")
     return frames
 
 
-def localize_all(localizer: Localizer, frames: list[Frame]) -> list[QueryResult]:
+def check_query_inputs(frames: Sequence[Frame], use_depth: bool) -> None:
+    """Decode every query image (and depth, with ``use_depth``) once before the first query runs, so a damaged
+    file stops the batch before any work, naming the file."""
+    for frame in tqdm(frames, desc="check queries", unit="img", leave=False):
+        image = decode_image(frame.image_path, "grey")
+        if image.shape != (frame.intrinsics.height, frame.intrinsics.width):
+            raise InputError(
+                f"{frame.image_path}: image is {image.shape[1]}x{image.shape[0]} but its intrinsics say "
+                f"{frame.intrinsics.width}x{frame.intrinsics.height}"
+            )
+        if use_depth:
+            if frame.depth_path is None:
+                raise InputError(f"{frame.name}: --depth needs query depth, the dataset has none for it")
+            load_frame_depth(frame)
+
+
+class ResultWriter:
+    """The pose file and diagnostics of one batch, rewritten atomically after every query (valid at every
+    moment), with the records of an earlier run of the same batch when resuming."""
+
+    def __init__(
+        self,
+        out: Path,
+        diagnostics: Path | None,
+        settings: dict,
+        names: Sequence[str],
+        *,
+        resume: bool = False,
+    ) -> None:
+        self.out, self.diagnostics, self.settings = Path(out), diagnostics, settings
+        self.order = {name: i for i, name in enumerate(names)}
+        self.records: dict[str, dict] = {}
+        if resume:
+            if diagnostics is None:
+                raise InputError("--resume needs --diagnostics: the record of which queries are done")
+            if diagnostics.exists():
+                self.records = self._earlier_records(diagnostics)
+
+    def _earlier_records(self, path: Path) -> dict[str, dict]:
+        data = read_json(path, "diagnostics")
+        if not (isinstance(data, dict) and data.get("format") == DIAGNOSTICS_FORMAT):
+            raise InputError(f"{path}: not the diagnostics of a logs localize run; cannot resume from it")
+        earlier = data.get("settings")
+        if earlier != self.settings:
+            keys = sorted(
+                k
+                for k in set(self.settings) | set(earlier or {})
+                if (earlier or {}).get(k) != self.settings.get(k)
+            )
+            raise InputError(
+                f"--resume: {path} was made with another map or other settings (differs in: {', '.join(keys)}); "
+                "run without --resume to start over"
+            )
+        records = data.get("queries")
+        if not isinstance(records, list) or not all(isinstance(r, dict) and "name" in r for r in records):
+            raise InputError(f"{path}: damaged diagnostics (no list of query records)")
+        done = {str(r["name"]): r for r in records}
+        foreign = sorted(set(done) - set(self.order))
+        if foreign:
+            raise InputError(
+                f"--resume: {path} holds {len(foreign)} queries that this run does not localize (e.g. "
+                f"{foreign[0]!r}); resume with the same queries"
+            )
+        return done
+
+    def done(self, name: str) -> bool:
+        return name in self.records
+
+    def add(self, result: QueryResult) -> None:
+        self.records[result.name] = result.record()
+        self.write()
+
+    def write(self) -> None:
+        poses = {
+            name: np.asarray(r["cam_from_world"], dtype=np.float64)
+            for name, r in self.records.items()
+            if r.get("status") == "ok" and r.get("cam_from_world") is not None
+        }
+        write_poses(self.out, poses)
+        if self.diagnostics is not None:
+            write_json(self.diagnostics, diagnostics_document(self.settings, self.sorted_records()))
+
+    def sorted_records(self) -> list[dict]:
+        return sorted(self.records.values(), key=lambda r: self.order.get(r["name"], len(self.order)))
+
+
+def diagnostics_document(settings: dict, records: list[dict]) -> dict:
+    """The diagnostics file's content: format, version, the run's settings and the per-query records."""
+    return {
+        "format": DIAGNOSTICS_FORMAT,
+        "version": DIAGNOSTICS_VERSION,
+        "settings": settings,
+        "queries": records,
+    }
+
+
+def localize_all(
+    localizer: Localizer, frames: list[Frame], writer: ResultWriter | None = None
+) -> list[QueryResult]:
+    """Localize ``frames`` in order; with a ``writer``, each result is written as soon as it is known and the
+    queries it already holds are skipped."""
     results = []
-    with tqdm(frames, desc="localize", unit="query") as bar:
+    todo = [f for f in frames if writer is None or not writer.done(f.name)]
+    failed = 0
+    with tqdm(todo, desc="localize", unit="query", initial=len(frames) - len(todo), total=len(frames)) as bar:
         for frame in bar:
-            results.append(localizer.localize_frame(frame))
-            bar.set_postfix(failed=sum(r.status != "ok" for r in results))
+            result = localizer.localize_frame(frame)
+            results.append(result)
+            failed += result.status != "ok"
+            if writer is not None:
+                writer.add(result)
+            bar.set_postfix(failed=failed)
     return results
 
 
@@ -231,11 +373,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="report refined poses in the map's own frame, not aligned to the nearby mapping poses",
     )
-    parser.add_argument("--downscale", type=float, help="refinement resolution (default: the map's)")
-    parser.add_argument("--limit", type=int, help="localize only the first N queries")
+    parser.add_argument(
+        "--downscale", type=float_at_least(1.0), help="refinement resolution (default: the map's)"
+    )
+    parser.add_argument("--limit", type=positive_int, help="localize only the first N queries")
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue an interrupted batch: skip the queries already in --diagnostics (same map and settings)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
+    check_distinct(
+        {"--out": args.out, "--diagnostics": args.diagnostics},
+        inputs={"query list": args.query_list},
+        input_dirs={"map": args.map_dir},
+    )
+    check_output_file(args.out, "--out")
+    if args.diagnostics is not None:
+        check_output_file(args.diagnostics, "--diagnostics")
     config = LocalizeConfig(
         refine=not args.no_refine,
         refiner=args.refiner,
@@ -254,12 +411,18 @@ def run(args: argparse.Namespace) -> int:
         frames = query_frames_from_images(args.images, args.intrinsics)
     if args.limit is not None:
         frames = frames[: args.limit]
-    results = localize_all(localizer, frames)
-    write_poses(args.out, {r.name: r.cam_from_world for r in results if r.status == "ok"})
-    if args.diagnostics:
-        write_json_atomic(args.diagnostics, [r.record() for r in results])
-    failed = [r for r in results if r.status != "ok"]
-    print(f"{len(results) - len(failed)} of {len(results)} queries localized; poses written to {args.out}")
+    check_query_inputs(frames, config.use_depth)
+    writer = ResultWriter(
+        args.out, args.diagnostics, localizer.settings(), [f.name for f in frames], resume=args.resume
+    )
+    skipped = sum(writer.done(f.name) for f in frames)
+    if skipped:
+        print(f"resuming: {skipped} of {len(frames)} queries are done already")
+    writer.write()  # the outputs exist (and are valid) from the start
+    localize_all(localizer, frames, writer)
+    records = writer.sorted_records()
+    failed = [r for r in records if r.get("status") != "ok"]
+    print(f"{len(records) - len(failed)} of {len(records)} queries localized; poses written to {args.out}")
     for r in failed:
-        print(f"  failed: {r.name} ({r.reason})")
+        print(f"  failed: {r['name']} ({r.get('reason')})")
     return 0

@@ -1,4 +1,4 @@
-"""The map directory: what `logs map` writes and `logs localize` / `logs render` read.
+"""The map directory: what `logs map` writes and every other command reads, through one owner, `Map`.
 
 Layout (DESIGN.md):
 - `gaussians.ply`  the Gaussian map, reference 3DGS PLY layout (any 3DGS viewer opens it)
@@ -6,39 +6,51 @@ Layout (DESIGN.md):
 - `features.npz`   SIFT features of the mapping images (localization matches against them)
 - `retrieval.npz`  the global retrieval index over the mapping images
 - `map.json`       `MapInfo`: dataset, split, mapping cameras and poses, training settings, quality, timings
-- `checkpoint/`    training checkpoints while `logs map` runs (removed when it finishes)
+- `.logs-output`   the marker that says `logs map` wrote the folder (`logs.fileio.OutputDir`)
+- `checkpoint/`    training checkpoints while `logs map` runs in ``MAP_DIR.partial`` (removed when it finishes)
+
+Contract of `Map`:
+- `Map.load(path)` reads and checks ``map.json`` completely (a JSON object of this version; every mapping view
+  with a unique name, positive intrinsics and rigid poses; a numeric training downscale >= 1); any problem is a
+  `MapFormatError` naming the file and the field. The other parts are read when first asked for
+  (`gaussians`, `sparse_model`, `features`, `retrieval`), each checked, a damaged or missing one named;
+  `require(*parts)` checks up front that the parts a command needs are there. `Map.parts(path)` opens the SfM
+  parts of a folder that has no ``map.json`` (yet).
+- `Map.output(path)` is the `OutputDir` a new map is written through: an existing ``path`` is only replaced
+  when it is a map directory written by `logs map` (maps from before the marker are recognised by their
+  ``map.json``) or an empty folder.
 """
 
 from __future__ import annotations
 
-import json
+import math
 import os
-import tempfile
 from dataclasses import asdict, dataclass, field
+from functools import cached_property
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from logs.datasets.base import Intrinsics
-from logs.errors import InputError
+from logs.errors import InputError, MapFormatError
+from logs.fileio import OutputDir, directory_kind, read_json, write_json
+from logs.poses import check_pose
+
+if TYPE_CHECKING:
+    from logs import _core
+    from logs.features import Features
+    from logs.retrieval import RetrievalIndex
+    from logs.sfm import SparseModel
 
 GAUSSIANS = "gaussians.ply"
 MAP_JSON = "map.json"
+SPARSE = "sparse"
+FEATURES = "features.npz"
+RETRIEVAL = "retrieval.npz"
+PARTS = {"gaussians": GAUSSIANS, "sparse": SPARSE, "features": FEATURES, "retrieval": RETRIEVAL}
 MAP_VERSION = 1
-
-
-def write_json_atomic(path: Path, data: object) -> None:
-    """Write JSON through a temp file in the same directory and a rename: never a half-written file."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(data, f, indent=2, allow_nan=False)
-            f.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+KIND = "map"
 
 
 @dataclass
@@ -69,25 +81,207 @@ class MapInfo:
     version: int = MAP_VERSION
 
     def save(self, map_dir: Path) -> None:
-        data = asdict(self)
-        write_json_atomic(Path(map_dir) / MAP_JSON, data)
+        write_json(Path(map_dir) / MAP_JSON, asdict(self))
+
+    @property
+    def downscale(self) -> float:
+        """The resolution factor the map was trained at (1 when map.json does not say)."""
+        return float(self.training.get("downscale", 1.0))
 
     @staticmethod
     def load(map_dir: Path) -> MapInfo:
         path = Path(map_dir) / MAP_JSON
         if not path.is_file():
-            raise FileNotFoundError(f"{path}: not a logs map directory (no {MAP_JSON})")
+            raise FileNotFoundError(f"{map_dir}: not a logs map directory (no {MAP_JSON})")
+        return parse_map_info(read_json(path, MAP_JSON), path)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# map.json, checked field by field
+# ----------------------------------------------------------------------------------------------------------
+
+
+def _field(data: dict, key: str, kind: type | tuple[type, ...], where: str) -> object:
+    if key not in data:
+        raise MapFormatError(f"{where}: missing field {key!r}")
+    value = data[key]
+    if not isinstance(value, kind) or isinstance(value, bool):
+        names = kind.__name__ if isinstance(kind, type) else " or ".join(k.__name__ for k in kind)
+        raise MapFormatError(f"{where}: field {key!r} must be {names}, got {type(value).__name__}")
+    return value
+
+
+def _number(value: object, what: str, *, minimum: float | None = None, exclusive: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise MapFormatError(f"{what} must be a finite number, got {value!r}")
+    if minimum is not None and (value <= minimum if exclusive else value < minimum):
+        raise MapFormatError(f"{what} must be {'>' if exclusive else '>='} {minimum}, got {value!r}")
+    return float(value)
+
+
+def _intrinsics(data: object, where: str) -> Intrinsics:
+    if not isinstance(data, dict):
+        raise MapFormatError(f"{where}: intrinsics must be an object")
+    fx, fy = (
+        _number(data.get(k), f"{where}: intrinsics {k}", minimum=0.0, exclusive=True) for k in ("fx", "fy")
+    )
+    cx, cy = (_number(data.get(k), f"{where}: intrinsics {k}") for k in ("cx", "cy"))
+    size = []
+    for k in ("width", "height"):
+        value = data.get(k)
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise MapFormatError(f"{where}: intrinsics {k} must be a positive integer, got {value!r}")
+        size.append(value)
+    return Intrinsics(fx, fy, cx, cy, size[0], size[1])
+
+
+def _pose(value: object, what: str) -> list[list[float]]:
+    try:
+        matrix = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise MapFormatError(f"{what}: not a 4x4 matrix of numbers") from None
+    try:
+        check_pose(matrix, what)
+    except InputError as err:
+        raise MapFormatError(str(err)) from None
+    return matrix.tolist()
+
+
+def parse_map_info(data: object, path: Path) -> MapInfo:
+    """`MapInfo` from the parsed ``map.json`` at ``path``, every field checked (`MapFormatError` otherwise)."""
+    where = str(path)
+    if not isinstance(data, dict):
+        raise MapFormatError(f"{where}: map.json must be a JSON object, got {type(data).__name__}")
+    version = data.get("version")
+    if version != MAP_VERSION:
+        raise MapFormatError(f"{where}: map version {version!r}, this logs reads version {MAP_VERSION}")
+    views = []
+    for i, view in enumerate(_field(data, "mapping", list, where)):
+        if not isinstance(view, dict):
+            raise MapFormatError(f"{where}: mapping view {i} must be an object")
+        name = _field(view, "name", str, f"{where}: mapping view {i}")
+        at = f"{where}: mapping view {name}"
+        given = _pose(_field(view, "cam_from_world", list, at), f"{where}: cam_from_world of {name}")
+        optimal = view.get("map_cam_from_world")
+        if optimal is not None:
+            optimal = _pose(optimal, f"{where}: map_cam_from_world of {name}")
+        views.append(MappingView(name, _intrinsics(view.get("intrinsics"), at), given, optimal))
+    if not views:
+        raise MapFormatError(f"{where}: the map lists no mapping view")
+    names = [v.name for v in views]
+    if len(set(names)) != len(names):
+        raise MapFormatError(f"{where}: two mapping views share a name")
+    queries = _field(data, "query_names", list, where)
+    if not all(isinstance(n, str) for n in queries):
+        raise MapFormatError(f"{where}: query_names must be a list of strings")
+    sections = {
+        k: _field(data, k, dict, where) if k in data else {}
+        for k in ("training", "quality", "timings", "stats")
+    }
+    if "downscale" in sections["training"]:
+        _number(sections["training"]["downscale"], f"{where}: training.downscale", minimum=1.0)
+    return MapInfo(
+        dataset_path=str(_field(data, "dataset_path", str, where)),
+        dataset_format=str(_field(data, "dataset_format", str, where)),
+        dataset_options=dict(_field(data, "dataset_options", dict, where)),
+        mapping=views,
+        query_names=list(queries),
+        version=MAP_VERSION,
+        **sections,
+    )
+
+
+# ----------------------------------------------------------------------------------------------------------
+# The map directory
+# ----------------------------------------------------------------------------------------------------------
+
+
+def is_map_dir(path: str | os.PathLike[str]) -> bool:
+    """A folder `logs map` wrote: its marker, or (maps from before markers) a logs ``map.json``."""
+    path = Path(path)
+    if directory_kind(path) == KIND:
+        return True
+    try:
+        data = read_json(path / MAP_JSON, MAP_JSON)
+    except (OSError, InputError):
+        return False
+    return (
+        isinstance(data, dict)
+        and data.get("version") == MAP_VERSION
+        and isinstance(data.get("mapping"), list)
+    )
+
+
+class Map:
+    """A map directory written by `logs map`: the one reader of its parts (see the module docstring)."""
+
+    def __init__(self, path: Path, info: MapInfo | None) -> None:
+        self.path = path
+        self._info = info
+
+    @property
+    def info(self) -> MapInfo:
+        if self._info is None:
+            raise MapFormatError(f"{self.path}: not a logs map directory (no {MAP_JSON})")
+        return self._info
+
+    @staticmethod
+    def load(path: str | os.PathLike[str]) -> Map:
+        path = Path(path)
+        if not path.exists():
+            raise FileNotFoundError(f"map not found: {path}")
+        if not path.is_dir():
+            raise InputError(f"{path}: a map is a directory written by `logs map`, this is a file")
+        return Map(path, MapInfo.load(path))
+
+    @staticmethod
+    def parts(path: str | os.PathLike[str]) -> Map:
+        """The SfM parts of a folder (``sparse/``, features, retrieval) without ``map.json``: what
+        `logs.sfm.triangulate` and `logs.retrieval.build_retrieval_index` leave in a folder."""
+        path = Path(path)
+        if not path.is_dir():
+            raise FileNotFoundError(f"folder not found: {path}")
+        return Map(path, MapInfo.load(path) if (path / MAP_JSON).is_file() else None)
+
+    @staticmethod
+    def output(path: str | os.PathLike[str], flag: str = "--out") -> OutputDir:
+        return OutputDir(path, KIND, flag, recognise=is_map_dir)
+
+    def part(self, name: str) -> Path:
+        return self.path / PARTS[name]
+
+    def require(self, *parts: str) -> Map:
+        """Check that the named parts (`PARTS` keys) exist, before any work; returns self."""
+        missing = [PARTS[p] for p in parts if not self.part(p).exists()]
+        if missing:
+            raise MapFormatError(f"{self.path}: the map is incomplete, missing {', '.join(missing)}")
+        return self
+
+    @cached_property
+    def gaussians(self) -> _core.Gaussians:
+        from logs import _core
+
+        path = self.require("gaussians").part("gaussians")
+        return _core.Gaussians.load(path)
+
+    def sparse_model(self) -> SparseModel:
+        from logs.sfm import load_sparse_model
+
+        self.require("sparse")
         try:
-            data = json.loads(path.read_text())
-            version = data.get("version")
-            if version != MAP_VERSION:
-                raise InputError(f"{path}: map version {version!r}, this logs reads version {MAP_VERSION}")
-            mapping = [
-                MappingView(
-                    v["name"], Intrinsics(**v["intrinsics"]), v["cam_from_world"], v.get("map_cam_from_world")
-                )
-                for v in data.pop("mapping")
-            ]
-            return MapInfo(mapping=mapping, **data)
-        except (KeyError, TypeError, json.JSONDecodeError) as err:
-            raise InputError(f"{path}: malformed map.json ({err})") from err
+            return load_sparse_model(self.path)
+        except (RuntimeError, ValueError) as err:  # pycolmap's reader
+            raise MapFormatError(f"{self.part('sparse')}: damaged SfM model ({err})") from None
+
+    def features(self) -> dict[str, Features]:
+        from logs.features import load_features
+
+        return load_features(self.require("features").part("features"))
+
+    def retrieval(self) -> RetrievalIndex:
+        from logs.retrieval import RetrievalIndex
+
+        return RetrievalIndex.load(self.require("retrieval").path)
+
+    def mapping_names(self) -> list[str]:
+        return [v.name for v in self.info.mapping]

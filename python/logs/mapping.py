@@ -21,10 +21,12 @@ directory (Gaussians + iteration; Adam moments restart from zero).
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import shutil
+import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import cv2
@@ -37,14 +39,18 @@ from logs.alignment import map_optimal_poses
 from logs.datasets import load_dataset, select_split
 from logs.datasets.base import Frame, Intrinsics
 from logs.datasets.images import load_color, load_depth, load_frame
-from logs.errors import InputError
+from logs.errors import InputError, Terminated
 from logs.evaluate import pose_errors
-from logs.mapdir import GAUSSIANS, MapInfo, MappingView, write_json_atomic
+from logs.fileio import directory_kind, is_inside, read_json, read_text, write_json
+from logs.mapdir import GAUSSIANS, KIND, Map, MapInfo, MappingView
+from logs.options import float_at_least, non_negative_float, non_negative_int, positive_float, positive_int
 from logs.retrieval import build_retrieval_index
 from logs.sfm import SfmConfig, SparseModel, triangulate
 
 SH_C0 = 0.28209479177387814
 CHECKPOINT = "checkpoint"
+CHECKPOINT_STATE = "state.json"
+DEPTH_SOURCES = ("sensor", "none")
 
 
 @dataclass
@@ -65,6 +71,25 @@ class MapConfig:
     max_gaussians: int = 400_000  # density control stops growing the map here (memory and speed on a CPU)
     seed: int = 0
     train: dict = field(default_factory=dict)  # extra Trainer options (see logs._core.Trainer)
+
+    def check(self) -> None:
+        """InputError naming the first setting out of range (the CLI's option types check the same)."""
+        rules = [
+            ("iterations", self.iterations >= 1, ">= 1"),
+            ("downscale", np.isfinite(self.downscale) and self.downscale >= 1, ">= 1"),
+            (
+                "lambda_depth",
+                np.isfinite(self.lambda_depth) and self.lambda_depth >= 0,
+                "a finite number >= 0",
+            ),
+            ("sh_degree", 0 <= self.sh_degree <= 3, "0 to 3"),
+            ("pseudo_views_per_pair", self.pseudo_views_per_pair >= 0, ">= 0"),
+            ("checkpoint_every", self.checkpoint_every >= 1, ">= 1"),
+            ("max_gaussians", self.max_gaussians >= 1, ">= 1"),
+        ]
+        for name, ok, rule in rules:
+            if not ok:
+                raise InputError(f"MapConfig.{name} must be {rule}, got {getattr(self, name)!r}")
 
     def trainer_options(self) -> dict:
         it = self.iterations
@@ -154,12 +179,7 @@ def _load_prior(folder: Path, frame: Frame, downscale: float, intrinsics: Intrin
     for candidate in (folder / f"{stem}.npy", folder / f"{stem}.png"):
         if candidate.is_file():
             if candidate.suffix == ".npy":
-                prior = np.load(candidate).astype(np.float32)
-                if prior.ndim != 2:
-                    raise InputError(
-                        f"{candidate}: a depth prior must be a 2-D array, got shape {prior.shape}"
-                    )
-
+                prior = load_depth(candidate, 1.0)  # any scale: only its shape over the image matters
                 prior = cv2.resize(
                     prior, (intrinsics.width, intrinsics.height), interpolation=cv2.INTER_NEAREST
                 )
@@ -229,9 +249,14 @@ def mean_psnr(gaussians: _core.Gaussians, views: list[LoadedView]) -> float:
 
 
 def train(
-    gaussians: _core.Gaussians, views: list[LoadedView], config: MapConfig, workdir: Path, start: int = 0
+    gaussians: _core.Gaussians,
+    views: list[LoadedView],
+    config: MapConfig,
+    workdir: Path,
+    start: int = 0,
+    fingerprint: dict | None = None,
 ) -> tuple[_core.Gaussians, dict]:
-    """Run the trainer with a progress bar, checkpointing into `workdir/checkpoint`."""
+    """Run the trainer with a progress bar, checkpointing into `workdir/checkpoint` (`save_checkpoint`)."""
     train_views = [
         {
             "camera": camera_of(v.intrinsics),
@@ -258,8 +283,7 @@ def train(
             bar.update(len(reports))
             bar.set_postfix(loss=f"{last['loss']:.4f}", gaussians=last["num_gaussians"])
             if trainer.iteration % config.checkpoint_every < chunk or trainer.iteration == trainer.iterations:
-                trainer.gaussians.save(ckpt / GAUSSIANS)
-                write_json_atomic(ckpt / "state.json", {"iteration": trainer.iteration})
+                save_checkpoint(ckpt, trainer.gaussians, trainer.iteration, fingerprint or {})
     seconds = time.perf_counter() - started
     done = trainer.iteration - start
     stats = {
@@ -273,6 +297,75 @@ def train(
     return trainer.gaussians, stats
 
 
+def save_checkpoint(folder: Path, gaussians: _core.Gaussians, iteration: int, fingerprint: dict) -> None:
+    """Gaussians as ``gaussians-<iteration>.ply``, then ``state.json`` naming it (so the pair always matches),
+    then the older PLY is removed."""
+    ply = folder / f"gaussians-{iteration:06d}.ply"
+    gaussians.save(ply)
+    write_json(
+        folder / CHECKPOINT_STATE, {"iteration": iteration, "gaussians": ply.name, "settings": fingerprint}
+    )
+    for old in folder.glob("gaussians-*.ply"):
+        if old != ply:
+            old.unlink(missing_ok=True)
+
+
+def load_checkpoint(folder: Path, fingerprint: dict, iterations: int) -> tuple[int, _core.Gaussians] | None:
+    """(iteration, Gaussians) of the checkpoint in ``folder``, or None when there is none; a checkpoint made
+    with other settings or inputs, or past ``iterations``, is refused naming the difference."""
+    state_path = folder / CHECKPOINT_STATE
+    if not state_path.is_file():
+        return None
+    state = read_json(state_path, "checkpoint state")
+    if not isinstance(state, dict) or not isinstance(state.get("iteration"), int) or "gaussians" not in state:
+        raise InputError(f"{state_path}: damaged checkpoint state; remove {folder.parent} to start over")
+    recorded = state.get("settings")
+    if not isinstance(recorded, dict):
+        recorded = {}
+    differences = [
+        f"{key}: checkpoint {recorded.get(key)!r}, now {fingerprint[key]!r}"
+        for key in fingerprint
+        if _jsonable(recorded.get(key)) != _jsonable(fingerprint[key])
+    ]
+    if differences:
+        raise InputError(
+            f"--resume: the checkpoint in {folder.parent} was made with other settings or inputs ("
+            + "; ".join(differences[:4])
+            + (f"; and {len(differences) - 4} more" if len(differences) > 4 else "")
+            + "); run without --resume to start over"
+        )
+    iteration = state["iteration"]
+    if iteration > iterations:
+        raise InputError(
+            f"--resume: the checkpoint is at iteration {iteration}, past --iterations {iterations}"
+        )
+    return iteration, _core.Gaussians.load(folder / str(state["gaussians"]))
+
+
+def _jsonable(value: object) -> object:
+    """``value`` as it reads back from JSON (tuples become lists), for comparing settings."""
+    return json.loads(json.dumps(value))
+
+
+def run_fingerprint(
+    dataset_path: Path, fmt: str, dataset_options: dict, mapping: list[Frame], config: MapConfig
+) -> dict:
+    """What a training run depends on: the dataset, the mapping frames and their poses, every setting that
+    changes the result (not how often it checkpoints)."""
+    poses = np.stack([f.cam_from_world for f in mapping]).astype(np.float64)
+    settings = asdict(config)
+    settings.pop("checkpoint_every")
+    return {
+        "dataset": str(Path(dataset_path).resolve()),
+        "format": fmt,
+        "dataset_options": _jsonable(dataset_options),
+        "mapping_images": [f.name for f in mapping],
+        "mapping_poses_sha256": hashlib.sha256(poses.tobytes()).hexdigest(),
+        **{k: _jsonable(v) for k, v in settings.items()},
+        "trainer": _jsonable(config.trainer_options()),
+    }
+
+
 def build_map(
     dataset_path: Path,
     fmt: str,
@@ -283,17 +376,38 @@ def build_map(
     dataset_options: dict,
     resume: bool = False,
 ) -> MapInfo:
-    """The whole `logs map` pipeline; returns the written MapInfo."""
+    """The whole `logs map` pipeline; returns the written MapInfo.
+
+    Nothing is written before the inputs and the output were checked: ``out`` may only be absent, an empty
+    folder or a map directory `logs map` wrote (`Map.output`), and no input may lie inside it.
+    """
+    config.check()
+    output = Map.output(out)
+    output.check()
+    inputs = {"dataset": dataset_path, "--train-list": split.get("train_list")}
+    if config.depth not in DEPTH_SOURCES:
+        inputs["--depth folder"] = config.depth
+    for what, path in inputs.items():
+        if path is not None and Path(out).exists() and is_inside(Path(path), Path(out)):
+            raise InputError(f"the {what} {path} is inside --out {out}, which would be replaced")
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     dataset = load_dataset(dataset_path, fmt, **dataset_options)
     mapping, queries = select_split(dataset, **split)
     if len(mapping) < 2:
         raise InputError(f"{dataset_path}: {len(mapping)} mapping image(s); a map needs at least 2")
-    work = out.with_name(out.name + ".partial")
-    if work.exists() and not resume:
-        shutil.rmtree(work)
-    work.mkdir(parents=True, exist_ok=True)
+    fingerprint = run_fingerprint(dataset_path, fmt, dataset_options, mapping, config)
+    checkpoint = output.partial / CHECKPOINT
+    if resume:
+        if not output.partial.is_dir() or directory_kind(output.partial) != KIND:
+            print(
+                f"logs map: note: nothing to resume in {output.partial}; starting from iteration 0",
+                file=sys.stderr,
+            )
+        else:
+            load_checkpoint(checkpoint, fingerprint, config.iterations)  # refuse a mismatch before any work
+    views = load_views(mapping, config)  # reads (and checks) every image before the long stages
+    work = output.open(resume=resume)
     timings["dataset"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -302,19 +416,17 @@ def build_map(
     timings["sfm"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    views = load_views(mapping, config)
-    start = 0
-    state = work / CHECKPOINT / "state.json"
-    if resume and state.is_file():
-        start = int(json.loads(state.read_text())["iteration"])
-        gaussians = _core.Gaussians.load(work / CHECKPOINT / GAUSSIANS)
+    (work / CHECKPOINT).mkdir(exist_ok=True)
+    resumed = load_checkpoint(checkpoint, fingerprint, config.iterations) if resume else None
+    if resumed is not None:
+        start, gaussians = resumed
         print(f"resuming from iteration {start}")
     else:
-        gaussians = initial_gaussians(model, config.sh_degree)
+        start, gaussians = 0, initial_gaussians(model, config.sh_degree)
     initial_psnr = mean_psnr(gaussians, views) if start == 0 else None
     timings["load"] = time.perf_counter() - t0
 
-    gaussians, train_stats = train(gaussians, views, config, work, start)
+    gaussians, train_stats = train(gaussians, views, config, work, start, fingerprint)
     timings["train"] = train_stats["seconds"]
 
     t0 = time.perf_counter()
@@ -362,9 +474,7 @@ def build_map(
     )
     info.save(work)
     shutil.rmtree(work / CHECKPOINT, ignore_errors=True)
-    if out.exists():
-        shutil.rmtree(out)
-    work.rename(out)
+    output.commit()
     return info
 
 
@@ -373,47 +483,68 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--format", required=True, help="7scenes|cambridge|llff|mipnerf360|colmap|nerfstudio|images (unposed)"
     )
-    parser.add_argument("--out", type=Path, required=True, help="map directory to write")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        help="map directory to write (new, empty, or a map written by logs map: nothing else is replaced)",
+    )
     group = parser.add_mutually_exclusive_group()
     group.add_argument("--train-list", type=Path, help="file with one mapping image name per line")
-    group.add_argument("--train-every", type=int, help="map with every N-th image")
-    group.add_argument("--train-count", type=int, help="map with N evenly spaced images")
+    group.add_argument("--train-every", type=positive_int, help="map with every N-th image")
+    group.add_argument("--train-count", type=positive_int, help="map with N evenly spaced images")
     parser.add_argument(
         "--preset",
         choices=sorted(PRESETS),
         help="fast | default | full (default: the dataset format's own preset)",
     )
-    parser.add_argument("--iterations", type=int, help="training iterations (preset's default otherwise)")
-    parser.add_argument("--downscale", type=float, help="train on images downscaled by this factor (>= 1)")
-    parser.add_argument("--depth", help="sensor | none | DIR of depth priors (default: sensor)")
-    parser.add_argument("--pseudo-views", type=int, help="pseudo views between consecutive mapping views")
     parser.add_argument(
-        "--lambda-depth", type=float, help="weight of the sensor-depth L1 loss (default: 0.5; METHOD: 0.05)"
+        "--iterations", type=positive_int, help="training iterations (preset's default otherwise)"
+    )
+    parser.add_argument(
+        "--downscale", type=float_at_least(1.0), help="train on images downscaled by this factor (>= 1)"
+    )
+    parser.add_argument("--depth", help="sensor | none | DIR of depth priors (default: sensor)")
+    parser.add_argument(
+        "--pseudo-views", type=non_negative_int, help="pseudo views between consecutive mapping views"
+    )
+    parser.add_argument(
+        "--lambda-depth",
+        type=non_negative_float,
+        help="weight of the sensor-depth L1 loss (default: 0.5; METHOD: 0.05)",
     )
     parser.add_argument("--depth-points", action="store_true", help="add sensor-depth points to the SfM init")
-    parser.add_argument("--fx", type=float, help="override focal length (7scenes: default 525)")
+    parser.add_argument("--fx", type=positive_float, help="override focal length (7scenes: default 525)")
     parser.add_argument(
-        "--resume", action="store_true", help="continue an interrupted run from its checkpoint"
+        "--resume",
+        action="store_true",
+        help="continue an interrupted run from its checkpoint (same inputs and settings, else refused)",
     )
     parser.add_argument("--seed", type=int, default=0)
 
 
 def run(args: argparse.Namespace) -> int:
     base = PRESETS[args.preset] if args.preset else FORMAT_PRESETS.get(args.format, PRESETS["default"])
+
+    def given(value: object, default: object) -> object:
+        return default if value is None else value
+
     config = MapConfig(
-        iterations=args.iterations or base.iterations,
-        downscale=args.downscale or base.downscale,
-        depth=args.depth or base.depth,
-        pseudo_views_per_pair=base.pseudo_views_per_pair if args.pseudo_views is None else args.pseudo_views,
-        lambda_depth=base.lambda_depth if args.lambda_depth is None else args.lambda_depth,
+        iterations=given(args.iterations, base.iterations),
+        downscale=given(args.downscale, base.downscale),
+        depth=given(args.depth, base.depth),
+        pseudo_views_per_pair=given(args.pseudo_views, base.pseudo_views_per_pair),
+        lambda_depth=given(args.lambda_depth, base.lambda_depth),
         checkpoint_every=base.checkpoint_every,
         depth_points=args.depth_points,
         seed=args.seed,
     )
-    if config.iterations < 1 or config.downscale < 1:
-        raise InputError("--iterations must be >= 1 and --downscale >= 1")
-    if not (np.isfinite(config.lambda_depth) and config.lambda_depth >= 0):
-        raise InputError(f"--lambda-depth must be a finite number >= 0, got {config.lambda_depth}")
+    if config.depth not in DEPTH_SOURCES and not Path(config.depth).is_dir():
+        raise InputError(
+            f"--depth must be sensor, none or a folder of depth priors; {config.depth!r} is none"
+        )
+    if args.train_list is not None:
+        read_text(args.train_list, "train list")  # missing or unreadable: say so before any work
     split = {"train_list": args.train_list, "train_every": args.train_every, "train_count": args.train_count}
     split = {k: v for k, v in split.items() if v is not None}
     options: dict = {}
@@ -421,9 +552,15 @@ def run(args: argparse.Namespace) -> int:
         if args.format != "7scenes":
             raise InputError("--fx applies to the 7scenes format only")
         options["intrinsics"] = (args.fx, args.fx, 320.0, 240.0)
-    info = build_map(
-        args.path, args.format, args.out, config, split=split, dataset_options=options, resume=args.resume
-    )
+    try:
+        info = build_map(
+            args.path, args.format, args.out, config, split=split, dataset_options=options, resume=args.resume
+        )
+    except (KeyboardInterrupt, Terminated):
+        partial = Map.output(args.out).partial
+        if (partial / CHECKPOINT / CHECKPOINT_STATE).is_file():
+            print(f"logs map: the unfinished map is kept in {partial}; run again with --resume to continue")
+        raise
     q = info.quality
     print(
         f"map written to {args.out}: {info.stats['num_gaussians']} Gaussians from {info.stats['num_sfm_points']} "

@@ -13,7 +13,7 @@ Contract:
   frame (left multiplication), as everywhere in logs.
 - Pose files have one line per query, ``name qw qx qy qz tx ty tz`` (cam_from_world, the hloc /
   visual-localization-benchmark format), sorted by name, floats written with full (round-trip) precision.
-  `write_poses` writes atomically (temp file in the same directory + ``os.replace``). `read_poses` ignores
+  `write_poses` writes atomically (`logs.fileio`). `read_poses` ignores
   blank lines and lines starting with ``#``; a malformed line, a duplicate name, a non-finite value or a zero
   quaternion raises `InputError` naming the file and line; non-unit quaternions are normalised.
 """
@@ -22,13 +22,13 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
 
 from .errors import InputError
+from .fileio import read_text, write_text
 
 # Largest deviation of R^T R from the identity (and of the bottom row from 0 0 0 1) accepted as a rigid pose.
 RIGID_TOLERANCE = 1e-5
@@ -277,24 +277,6 @@ def _vector(value: np.ndarray, size: int, what: str) -> np.ndarray:
 # ----------------------------------------------------------------------------------------------------------
 
 
-def write_text_atomic(path: str | os.PathLike[str], text: str) -> None:
-    """Write ``text`` (UTF-8) to ``path`` atomically: a temp file in the same directory, then ``os.replace``."""
-    path = Path(path)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp_name, path)
-    except BaseException:
-        try:
-            os.unlink(tmp_name)
-        except FileNotFoundError:
-            pass
-        raise
-
-
 def check_pose_name(name: str) -> str:
     """``name`` if it can be a pose-file name (a non-empty str, no whitespace, not starting with ``#``)."""
     if not isinstance(name, str) or not name:
@@ -321,13 +303,13 @@ def write_poses(path: str | os.PathLike[str], poses: Mapping[str, np.ndarray]) -
     anything is written; a bad one raises `InputError` and leaves ``path`` untouched.
     """
     lines = [format_pose_line(name, poses[name]) for name in sorted(poses)]
-    write_text_atomic(path, "".join(line + "\n" for line in lines))
+    write_text(path, "".join(line + "\n" for line in lines))
 
 
 def read_poses(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
     """Read a pose file into ``{name: cam_from_world}`` (4x4 float64); see the module docstring for the rules."""
     path = Path(path)
-    text = path.read_text(encoding="utf-8")
+    text = read_text(path, "pose file")
     poses: dict[str, np.ndarray] = {}
     for number, raw in enumerate(text.splitlines(), start=1):
         line = raw.strip()

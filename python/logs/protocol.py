@@ -19,7 +19,7 @@ from logs.datasets import load_dataset
 from logs.datasets.images import load_color
 from logs.errors import InputError
 from logs.evaluate import LLFF_SUCCESS_THRESHOLDS, EvalResult, evaluate, success_rate
-from logs.mapdir import GAUSSIANS, MapInfo
+from logs.mapdir import Map
 from logs.mapping import camera_of
 from logs.perturb import apply_perturbation, sample_preset
 
@@ -45,7 +45,8 @@ def pose_recovery(
     downscale: float | None = None,
     refine_options: dict | None = None,
 ) -> RecoveryRun:
-    info = MapInfo.load(map_dir)
+    map_ = Map.load(map_dir).require("gaussians")
+    info = map_.info
     dataset = load_dataset(info.dataset_path, info.dataset_format, **info.dataset_options)
     scale = dataset.extra.get("nerf_scale")
     if scale is None:
@@ -56,8 +57,8 @@ def pose_recovery(
     names = [n for n in info.query_names if n in by_name]
     if not names:
         raise InputError(f"{map_dir}: the map has no query images to run the protocol on")
-    gaussians = _core.Gaussians.load(Path(map_dir) / GAUSSIANS)
-    downscale = float(downscale or info.training.get("downscale", 1.0))
+    gaussians = map_.gaussians
+    downscale = float(downscale or info.downscale)
     deltas = sample_preset(preset, len(names), seed, translation_scale=1.0 / scale)
     truth, starts, estimates, records, seconds = {}, {}, {}, [], []
     for name, delta in zip(names, deltas, strict=True):

@@ -36,9 +36,17 @@ import numpy as np
 from logs import _core
 from logs.datasets import Intrinsics, strip_image_suffix
 from logs.errors import InputError
-from logs.mapdir import GAUSSIANS, MAP_JSON, MapInfo
+from logs.fileio import (
+    MAP_BYTES_PER_FILE_BYTE,
+    RENDER_BYTES_PER_PIXEL,
+    check_distinct,
+    check_memory,
+    check_output_file,
+    write_png,
+)
+from logs.mapdir import GAUSSIANS, MAP_JSON, Map, MapInfo
+from logs.options import float_at_least, fraction
 from logs.poses import check_pose, pose_from_qt, read_poses
-from logs.report import write_png_atomic
 
 OUTPUTS = ("color", "depth", "occupancy")
 DEFAULT_COLORMAP = "turbo"
@@ -171,11 +179,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="NAME",
         help=f"depth: write an 8-bit colour-mapped preview instead of 16-bit mm ({DEFAULT_COLORMAP})",
     )
-    parser.add_argument("--downscale", type=float, default=1.0, metavar="S", help="render 1/S size (>= 1)")
+    parser.add_argument(
+        "--downscale", type=float_at_least(1.0), default=1.0, metavar="S", help="render 1/S size (>= 1)"
+    )
     parser.add_argument("--background", metavar='"r g b"', help="background colour in [0, 1]")
     parser.add_argument(
         "--min-occupancy",
-        type=float,
+        type=fraction,
         default=0.5,
         metavar="O",
         help="depth: pixels with occupancy below O get no depth (0.5)",
@@ -208,7 +218,7 @@ def resolve_camera_and_pose(args: argparse.Namespace) -> tuple[Path, Intrinsics,
                     f"{map_path}: no {MAP_JSON}, so no mapping views or cameras; "
                     "give --pose/--pose-file and --intrinsics/--size"
                 )
-            info = MapInfo.load(info_dir)
+            info = Map.load(info_dir).info
         return info
 
     if (args.intrinsics is None) != (args.size is None):
@@ -248,12 +258,12 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.suffix.lower() != ".png":
         raise InputError(f"--out must be a .png file, got {out}")
-    if not out.parent.is_dir():
-        raise FileNotFoundError(f"--out: folder not found: {out.parent}")
-    if not (math.isfinite(args.downscale) and args.downscale >= 1.0):
-        raise InputError(f"--downscale must be >= 1, got {args.downscale}")
-    if not 0.0 <= args.min_occupancy <= 1.0:
-        raise InputError(f"--min-occupancy must be in [0, 1], got {args.min_occupancy}")
+    check_distinct(
+        {"--out": out},
+        inputs={"map": args.map_dir, "--pose-file": args.pose_file},
+        input_dirs={"map": args.map_dir},
+    )
+    check_output_file(out, "--out")
     if args.colormap is not None and args.output != "depth":
         raise InputError("--colormap is for --output depth")
     background = None
@@ -264,6 +274,11 @@ def run(args: argparse.Namespace) -> int:
     ply, intrinsics, pose = resolve_camera_and_pose(args)
     if args.downscale != 1.0:
         intrinsics = intrinsics.scaled(1.0 / args.downscale)
+    check_memory(
+        RENDER_BYTES_PER_PIXEL * intrinsics.width * intrinsics.height
+        + MAP_BYTES_PER_FILE_BYTE * ply.stat().st_size,
+        f"rendering {ply} at {intrinsics.width}x{intrinsics.height}",
+    )
     camera = _core.Camera(
         intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy, intrinsics.width, intrinsics.height
     )
@@ -279,7 +294,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         depth = expected_depth(result.depth, result.occupancy, args.min_occupancy)
         image = depth_to_uint16_mm(depth) if args.colormap is None else depth_colormap(depth, args.colormap)
-    write_png_atomic(out, image)
+    write_png(out, image)
     print(f"wrote {out} ({intrinsics.width}x{intrinsics.height}, {args.output}, {image.dtype})")
     return 0
 

@@ -17,7 +17,9 @@ Contract of `write_report(out_dir, results, ...)` (``out_dir`` is created if nee
 - ``index.html``: one self-contained static page with relative links only: the summary (the Markdown tables
   passed as ``summary_markdown``, else `evaluate.markdown_table`), the plots, the overlays, the per-query
   errors (collapsed) and links to the ``attachments`` (file name → text, written beside it).
-- Every file is written atomically (temp file + rename). Problems that only cost an overlay or a mask (an
+- The report is built in ``out_dir.partial`` and moved into place when complete (`report_output`): an existing
+  ``out_dir`` is only replaced when it is a report logs wrote (or an empty folder). Every file is written
+  atomically (temp file + rename). Problems that only cost an overlay or a mask (an
   unreadable image, a missing mask file) do not stop the report: they are listed in ``ReportFiles.notes``
   and on the page.
 """
@@ -29,7 +31,6 @@ import io
 import math
 import os
 import re
-import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,9 +41,10 @@ import numpy as np
 
 from logs import _core
 from logs.datasets import Intrinsics, load_rgb
+from logs.datasets.images import decode_image
 from logs.errors import InputError, LogsError
 from logs.evaluate import STATUS_OK, EvalResult, markdown_table
-from logs.poses import write_text_atomic
+from logs.fileio import OutputDir, write_bytes, write_png, write_text
 
 if TYPE_CHECKING:
     from matplotlib.axis import Axis
@@ -81,38 +83,25 @@ class ReportFiles:
     attachments: list[Path] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
 
+    def moved(self, old: Path, new: Path) -> ReportFiles:
+        """The same files after their folder moved from ``old`` to ``new``."""
 
-# ----------------------------------------------------------------------------------------------------------
-# Atomic image writing
-# ----------------------------------------------------------------------------------------------------------
+        def move(path: Path) -> Path:
+            return new / path.relative_to(old)
 
-
-def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temp file in the same folder and ``os.replace``."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        return ReportFiles(
+            move(self.index),
+            move(self.cdf),
+            move(self.scatter),
+            {name: move(p) for name, p in self.overlays.items()},
+            [move(p) for p in self.attachments],
+            list(self.notes),
+        )
 
 
-def write_png_atomic(path: str | os.PathLike[str], image: np.ndarray) -> None:
-    """Write a uint8 / uint16 image ([H, W] grey or [H, W, 3] RGB) as PNG atomically."""
-    image = np.asarray(image)
-    if image.dtype not in (np.uint8, np.uint16):
-        raise InputError(f"PNG images must be uint8 or uint16, got {image.dtype}")
-    if image.ndim == 3 and image.shape[2] == 3:
-        image = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
-    elif image.ndim != 2:
-        raise InputError(f"PNG images must be [H, W] or [H, W, 3], got shape {image.shape}")
-    ok, encoded = cv2.imencode(".png", np.ascontiguousarray(image))
-    if not ok:
-        raise LogsError(f"{path}: PNG encoding failed")
-    write_bytes_atomic(path, encoded.tobytes())
+def report_output(path: str | os.PathLike[str], flag: str = "--report") -> OutputDir:
+    """The report folder as a directory output: an existing one is only replaced when logs wrote it."""
+    return OutputDir(path, "report", flag)
 
 
 def _save_figure(figure: Figure, path: Path) -> None:
@@ -121,7 +110,7 @@ def _save_figure(figure: Figure, path: Path) -> None:
     FigureCanvasAgg(figure)  # Agg canvas: no pyplot, no global backend state
     buffer = io.BytesIO()
     figure.savefig(buffer, format="png", dpi=_DPI)
-    write_bytes_atomic(path, buffer.getvalue())
+    write_bytes(path, buffer.getvalue())
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -364,11 +353,11 @@ def render_overlay(
     color = np.clip(rendered.color, 0.0, 1.0)
     mask = None
     if source.mask_path is not None:
-        raw = cv2.imread(str(source.mask_path), cv2.IMREAD_GRAYSCALE)
-        if raw is None:
-            notes.append(f"mask {source.mask_path} missing or unreadable; overlay drawn without it")
-        else:
+        try:
+            raw = decode_image(source.mask_path, "grey")
             mask = cv2.resize(raw, size, interpolation=cv2.INTER_NEAREST) > 0
+        except (OSError, LogsError) as err:
+            notes.append(f"mask {source.mask_path} missing or unreadable ({err}); overlay drawn without it")
     return compose_overlay(image, color, mask, title), notes
 
 
@@ -487,100 +476,106 @@ def write_report(
     for name in attachments or {}:
         if Path(name).name != name or name in ("index.html", "cdf.png", "scatter.png"):
             raise InputError(f"attachment name {name!r} must be a plain file name not used by the report")
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    factor, unit = _UNITS[translation_unit]
-    files = ReportFiles(index=out / "index.html", cdf=out / "cdf.png", scatter=out / "scatter.png")
-    files.notes.extend(notes)
+    output = report_output(out_dir)
+    out = output.open()
+    try:
+        factor, unit = _UNITS[translation_unit]
+        files = ReportFiles(index=out / "index.html", cdf=out / "cdf.png", scatter=out / "scatter.png")
+        files.notes.extend(notes)
 
-    plot_cdf(files.cdf, results, translation_unit=translation_unit)
-    plot_scatter(files.scatter, results, translation_unit=translation_unit, success=success)
+        plot_cdf(files.cdf, results, translation_unit=translation_unit)
+        plot_scatter(files.scatter, results, translation_unit=translation_unit, success=success)
 
-    sources = dict(overlay_sources or {})
-    chosen: list[str] = []
-    if num_overlays > 0 and sources:
-        if gaussians is None:
-            files.notes.append("no overlays: no map (Gaussians) given to render with")
-        else:
-            chosen = select_overlay_queries(results[overlay_method], num_overlays, set(sources))
-            if not chosen:
-                files.notes.append(f"no overlays: no successful {overlay_method} query has an image")
-    records = {r.name: r for r in results[overlay_method].records}
-    n_worst = num_overlays // 2 if len(chosen) == num_overlays else 0
-    captions: dict[str, str] = {}
-    if chosen:
-        (out / "overlays").mkdir(exist_ok=True)
-    for i, name in enumerate(chosen):
-        r = records[name]
-        text = f"{name}: {_fmt(r.t_err, factor, 2)} {unit}, {_fmt(r.r_err, 1.0, 2)} deg ({overlay_method})"
-        try:
-            image, overlay_notes = render_overlay(gaussians, sources[name], text)
-        except (OSError, LogsError) as err:
-            files.notes.append(f"overlay of {name!r} skipped: {err}")
-            continue
-        files.notes.extend(overlay_notes)
-        path = out / "overlays" / f"{i:02d}_{_safe_name(name)}.png"
-        write_png_atomic(path, image)
-        files.overlays[name] = path
-        group = "worst" if i < n_worst else ("best" if n_worst else "")
-        captions[name] = (f"{group}: " if group else "") + text
-
-    for name, text in (attachments or {}).items():
-        path = out / name
-        write_text_atomic(path, text)
-        files.attachments.append(path)
-
-    summary = (
-        summary_markdown
-        if summary_markdown is not None
-        else markdown_table(results, translation_unit=translation_unit, success=success)
-    )
-    parts = [
-        "<!DOCTYPE html>",
-        '<html lang="en"><head><meta charset="utf-8">',
-        f"<title>{html.escape(title)}</title><style>{_STYLE}</style></head><body>",
-        f"<h1>{html.escape(title)}</h1>",
-        "<h2>Summary</h2>",
-        markdown_to_html(summary),
-    ]
-    if files.attachments:
-        links = " · ".join(
-            f'<a href="{html.escape(p.name)}">{html.escape(p.name)}</a>' for p in files.attachments
-        )
-        parts.append(f"<p>Files: {links}</p>")
-    parts += [
-        "<h2>Error distributions</h2>",
-        '<figure><img src="cdf.png" alt="error CDFs"><figcaption>Cumulative fraction of all queries below '
-        "each error (failures never arrive).</figcaption></figure>",
-        '<figure><img src="scatter.png" alt="per-query error scatter"><figcaption>Per-query rotation vs '
-        "translation error.</figcaption></figure>",
-    ]
-    if files.overlays:
-        parts.append("<h2>Overlays</h2>")
-        parts.append(
-            "<p>Left: the query (upper left) and the map rendered at the estimated pose (lower right), split "
-            f"on the diagonal. Middle: mean absolute RGB difference (0 to {DIFF_VMAX:g}, inferno). Right, "
-            "when present: the refinement mask.</p>"
-        )
-        for name, path in files.overlays.items():
-            rel = path.relative_to(out).as_posix()
-            parts.append(
-                f'<figure><a href="{html.escape(rel)}"><img src="{html.escape(rel)}" alt="{html.escape(name)}">'
-                f"</a><figcaption>{html.escape(captions[name])}</figcaption></figure>"
+        sources = dict(overlay_sources or {})
+        chosen: list[str] = []
+        if num_overlays > 0 and sources:
+            if gaussians is None:
+                files.notes.append("no overlays: no map (Gaussians) given to render with")
+            else:
+                chosen = select_overlay_queries(results[overlay_method], num_overlays, set(sources))
+                if not chosen:
+                    files.notes.append(f"no overlays: no successful {overlay_method} query has an image")
+        records = {r.name: r for r in results[overlay_method].records}
+        n_worst = num_overlays // 2 if len(chosen) == num_overlays else 0
+        captions: dict[str, str] = {}
+        if chosen:
+            (out / "overlays").mkdir(exist_ok=True)
+        for i, name in enumerate(chosen):
+            r = records[name]
+            text = (
+                f"{name}: {_fmt(r.t_err, factor, 2)} {unit}, {_fmt(r.r_err, 1.0, 2)} deg ({overlay_method})"
             )
-    if files.notes:
-        parts.append(
-            "<h2>Notes</h2><ul>" + "".join(f"<li>{html.escape(n)}</li>" for n in files.notes) + "</ul>"
+            try:
+                image, overlay_notes = render_overlay(gaussians, sources[name], text)
+            except (OSError, LogsError) as err:
+                files.notes.append(f"overlay of {name!r} skipped: {err}")
+                continue
+            files.notes.extend(overlay_notes)
+            path = out / "overlays" / f"{i:02d}_{_safe_name(name)}.png"
+            write_png(path, image)
+            files.overlays[name] = path
+            group = "worst" if i < n_worst else ("best" if n_worst else "")
+            captions[name] = (f"{group}: " if group else "") + text
+
+        for name, text in (attachments or {}).items():
+            path = out / name
+            write_text(path, text)
+            files.attachments.append(path)
+
+        summary = (
+            summary_markdown
+            if summary_markdown is not None
+            else markdown_table(results, translation_unit=translation_unit, success=success)
         )
-    parts += [
-        "<h2>Per-query errors</h2>",
-        "<details><summary>show all queries</summary>",
-        _query_table(results, factor, unit),
-        "</details>",
-        "</body></html>",
-    ]
-    write_text_atomic(files.index, "\n".join(parts) + "\n")
-    return files
+        parts = [
+            "<!DOCTYPE html>",
+            '<html lang="en"><head><meta charset="utf-8">',
+            f"<title>{html.escape(title)}</title><style>{_STYLE}</style></head><body>",
+            f"<h1>{html.escape(title)}</h1>",
+            "<h2>Summary</h2>",
+            markdown_to_html(summary),
+        ]
+        if files.attachments:
+            links = " · ".join(
+                f'<a href="{html.escape(p.name)}">{html.escape(p.name)}</a>' for p in files.attachments
+            )
+            parts.append(f"<p>Files: {links}</p>")
+        parts += [
+            "<h2>Error distributions</h2>",
+            '<figure><img src="cdf.png" alt="error CDFs"><figcaption>Cumulative fraction of all queries below '
+            "each error (failures never arrive).</figcaption></figure>",
+            '<figure><img src="scatter.png" alt="per-query error scatter"><figcaption>Per-query rotation vs '
+            "translation error.</figcaption></figure>",
+        ]
+        if files.overlays:
+            parts.append("<h2>Overlays</h2>")
+            parts.append(
+                "<p>Left: the query (upper left) and the map rendered at the estimated pose (lower right), split "
+                f"on the diagonal. Middle: mean absolute RGB difference (0 to {DIFF_VMAX:g}, inferno). Right, "
+                "when present: the refinement mask.</p>"
+            )
+            for name, path in files.overlays.items():
+                rel = path.relative_to(out).as_posix()
+                parts.append(
+                    f'<figure><a href="{html.escape(rel)}"><img src="{html.escape(rel)}" alt="{html.escape(name)}">'
+                    f"</a><figcaption>{html.escape(captions[name])}</figcaption></figure>"
+                )
+        if files.notes:
+            parts.append(
+                "<h2>Notes</h2><ul>" + "".join(f"<li>{html.escape(n)}</li>" for n in files.notes) + "</ul>"
+            )
+        parts += [
+            "<h2>Per-query errors</h2>",
+            "<details><summary>show all queries</summary>",
+            _query_table(results, factor, unit),
+            "</details>",
+            "</body></html>",
+        ]
+        write_text(files.index, "\n".join(parts) + "\n")
+    except BaseException:
+        output.discard()
+        raise
+    return files.moved(out, output.commit())
 
 
 __all__ = [
@@ -600,7 +595,5 @@ __all__ = [
     "plot_scatter",
     "render_overlay",
     "select_overlay_queries",
-    "write_bytes_atomic",
-    "write_png_atomic",
     "write_report",
 ]

@@ -17,17 +17,17 @@ Contract:
 from __future__ import annotations
 
 import os
-import tempfile
+import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
-from .features import FEATURES_FILE, Features, load_features, normalize_descriptors
-
-RETRIEVAL_FILE = "retrieval.npz"  # name of the retrieval index inside a map directory
+from .errors import InputError, MapFormatError
+from .features import Features, load_features, normalize_descriptors
+from .fileio import atomic_path
+from .mapdir import FEATURES, RETRIEVAL
 
 
 @dataclass(frozen=True)
@@ -62,29 +62,42 @@ class RetrievalIndex:
 
     def save(self, map_dir: str | os.PathLike[str]) -> Path:
         """Write ``map_dir/retrieval.npz`` atomically; returns its path."""
-        path = Path(map_dir) / RETRIEVAL_FILE
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez(f, names=np.array(self.names, dtype=str), centers=self.centers, vectors=self.vectors)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        path = Path(map_dir) / RETRIEVAL
+        with atomic_path(path) as tmp, tmp.open("wb") as f:
+            np.savez(f, names=np.array(self.names, dtype=str), centers=self.centers, vectors=self.vectors)
         return path
 
     @staticmethod
     def load(map_dir: str | os.PathLike[str]) -> RetrievalIndex:
         """Read ``map_dir/retrieval.npz``."""
-        path = Path(map_dir) / RETRIEVAL_FILE
+        path = Path(map_dir) / RETRIEVAL
         if not path.exists():
             raise FileNotFoundError(f"no retrieval index: {path}")
-        with np.load(path) as data:
-            return RetrievalIndex(
-                names=[str(n) for n in data["names"]],
-                centers=data["centers"].astype(np.float32),
-                vectors=data["vectors"].astype(np.float32),
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                names, centers, vectors = data["names"], data["centers"], data["vectors"]
+        except KeyError as err:
+            raise MapFormatError(f"{path}: damaged retrieval index (no array {err})") from None
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
+            raise MapFormatError(f"{path}: damaged retrieval index ({err})") from None
+        k = len(centers)
+        if (
+            names.ndim != 1
+            or names.dtype.kind != "U"
+            or centers.ndim != 2
+            or centers.shape[1:] != (128,)
+            or vectors.shape != (len(names), k * 128)
+            or not (np.isfinite(centers).all() and np.isfinite(vectors).all())
+        ):
+            raise MapFormatError(
+                f"{path}: damaged retrieval index (names {names.shape}, centers {centers.shape}, "
+                f"vectors {vectors.shape})"
             )
+        return RetrievalIndex(
+            names=[str(n) for n in names],
+            centers=centers.astype(np.float32),
+            vectors=vectors.astype(np.float32),
+        )
 
 
 def build_retrieval_index(
@@ -95,7 +108,7 @@ def build_retrieval_index(
     """Train the vocabulary on the mapping features, describe every mapping image, save the index."""
     config = config or RetrievalConfig()
     if features is None:
-        features = load_features(Path(map_dir) / FEATURES_FILE)
+        features = load_features(Path(map_dir) / FEATURES)
     names = list(features)
     if not names:
         raise InputError("no mapping images to index")

@@ -33,16 +33,14 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pycolmap
 from tqdm import tqdm
 
 from .datasets.base import Frame, Intrinsics
-from .datasets.images import load_frame_depth
+from .datasets.images import decode_image, load_frame_depth
 from .errors import InputError
 from .features import (
-    FEATURES_FILE,
     Features,
     SiftConfig,
     colmap_log_level,
@@ -51,8 +49,7 @@ from .features import (
     read_grey,
     save_features,
 )
-
-SPARSE_DIR = "sparse"  # name of the COLMAP model inside a map directory
+from .mapdir import FEATURES, SPARSE
 
 
 @dataclass(frozen=True)
@@ -150,7 +147,7 @@ def triangulate(
     if missing:
         raise InputError(f"features missing for {len(missing)} frames, e.g. {missing[0]!r}")
     feats = [features[n] for n in names]
-    save_features(out_dir / FEATURES_FILE, dict(zip(names, feats, strict=True)))
+    save_features(out_dir / FEATURES, dict(zip(names, feats, strict=True)))
     stats["time_features_s"] = time.perf_counter() - t0
     stats["num_keypoints"] = int(sum(len(f) for f in feats))
 
@@ -177,7 +174,7 @@ def triangulate(
     model.colors = _mean_colors(frames, feats, model, config.progress)
     for point_id, rgb in zip(sorted(reconstruction.points3D), model.colors, strict=True):
         reconstruction.points3D[point_id].color = rgb
-    _write_model_atomic(reconstruction, out_dir / SPARSE_DIR)
+    _write_model_atomic(reconstruction, out_dir / SPARSE)
     lengths = model.track_lengths()
     stats["num_points"] = model.num_points
     stats["num_two_view_points"] = int(np.sum(lengths == 2))
@@ -188,7 +185,7 @@ def triangulate(
 
 def load_sparse_model(map_dir: str | os.PathLike[str]) -> SparseModel:
     """The `SparseModel` stored in ``map_dir/sparse`` (images in image-id order)."""
-    path = Path(map_dir) / SPARSE_DIR
+    path = Path(map_dir) / SPARSE
     if not (path / "points3D.bin").exists():
         raise FileNotFoundError(f"no COLMAP model in {path}")
     reconstruction = pycolmap.Reconstruction()
@@ -462,9 +459,7 @@ def _mean_colors(
         sel = model.track_image == index
         if not np.any(sel):
             continue
-        bgr = cv2.imread(str(frame.image_path), cv2.IMREAD_COLOR)
-        if bgr is None:
-            raise FileNotFoundError(f"cannot read image {frame.image_path}")
+        bgr = decode_image(frame.image_path, "color")
         xy = feats[index].keypoints[model.track_keypoint[sel]]
         cols = np.clip(xy[:, 0].astype(np.int64), 0, bgr.shape[1] - 1)
         rows = np.clip(xy[:, 1].astype(np.int64), 0, bgr.shape[0] - 1)

@@ -9,14 +9,15 @@ of 20, queries = 10 mod 20) and every pipeline stage run on it unchanged.
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from logs import _core
 from logs.datasets.base import Intrinsics
 from logs.datasets.sevenscenes import DEPTH_INTRINSICS_FILE
+from logs.fileio import write_png, write_text
 from logs.mapping import camera_of
 
 SH_C0 = 0.28209479177387814
@@ -76,14 +77,19 @@ def write_dataset(root: Path, num_mapping: int = 12, seed: int = 0, count: int =
     camera = camera_of(intr)
     poses = trajectory(2 * num_mapping - 1)
     # The depth is rendered by the colour camera: say so, or the reader would assume 7-Scenes' depth camera.
-    np.savetxt(root / DEPTH_INTRINSICS_FILE, intr.matrix(), fmt="%.17g")
+    write_text(root / DEPTH_INTRINSICS_FILE, _matrix_text(intr.matrix()))
     for k, pose in enumerate(poses):
         out = _core.render(gt, camera, pose, background=(0.5, 0.5, 0.5))
-        stem = root / f"frame-{10 * k:06d}"
-        rgb = (np.clip(out.color, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
-        cv2.imwrite(str(stem) + ".color.png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+        stem = f"frame-{10 * k:06d}"
+        write_png(root / f"{stem}.color.png", (np.clip(out.color, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8))
         depth = out.depth / np.maximum(out.occupancy, 1e-6)
         depth_mm = np.where(out.occupancy > 0.5, np.round(depth * 1000.0), 0).astype(np.uint16)
-        cv2.imwrite(str(stem) + ".depth.png", depth_mm)
-        np.savetxt(str(stem) + ".pose.txt", np.linalg.inv(pose), fmt="%.17g")
+        write_png(root / f"{stem}.depth.png", depth_mm)
+        write_text(root / f"{stem}.pose.txt", _matrix_text(np.linalg.inv(pose)))
     return intr
+
+
+def _matrix_text(matrix: np.ndarray) -> str:
+    buffer = io.StringIO()
+    np.savetxt(buffer, matrix, fmt="%.17g")
+    return buffer.getvalue()

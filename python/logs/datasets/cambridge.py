@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DatasetError
+from ..fileio import read_text
 from ._common import check_unique, image_size, intrinsics_from_arg, orthonormalize
 from .base import Dataset, Frame, Intrinsics
 from .colmap import camera_intrinsics, find_model_dir, read_reconstruction, resolve_undistortion
@@ -67,7 +68,7 @@ def read_pose_list(path: Path) -> list[tuple[str, np.ndarray]]:
     if not path.is_file():
         raise FileNotFoundError(f"Cambridge pose list not found: {path}")
     out = []
-    for lineno, line in enumerate(path.read_text().splitlines(), start=1):
+    for lineno, line in enumerate(read_text(path, "Cambridge pose list").splitlines(), start=1):
         if lineno <= HEADER_LINES or not line.strip():
             continue
         parts = line.split()

@@ -34,6 +34,7 @@ import numpy as np
 import pycolmap
 
 from ..errors import DatasetError, InputError
+from ..fileio import read_text
 from ._common import check_unique, image_size
 from .base import Dataset, Frame, Intrinsics
 from .images import strip_image_suffix
@@ -62,10 +63,50 @@ def read_reconstruction(model_dir: Path) -> pycolmap.Reconstruction:
     model_dir = Path(model_dir)
     if not model_dir.is_dir():
         raise FileNotFoundError(f"COLMAP model folder not found: {model_dir}")
+    check_image_quaternions(model_dir)
     try:
         return pycolmap.Reconstruction(str(model_dir))
     except Exception as e:  # pycolmap raises plain RuntimeError/ValueError/IndexError with its C++ message
         raise DatasetError(f"{model_dir}: pycolmap cannot read the COLMAP model ({e})") from None
+
+
+def check_image_quaternions(model_dir: Path) -> None:
+    """DatasetError naming the image whose rotation quaternion in images.txt / images.bin is zero or not finite
+    (pycolmap would silently read it as the identity)."""
+    text, binary = model_dir / "images.txt", model_dir / "images.bin"
+    if text.is_file():
+        data_lines = [
+            (n, line)
+            for n, line in enumerate(read_text(text, "COLMAP images file").splitlines(), start=1)
+            if line.strip() and not line.lstrip().startswith("#")
+        ]
+        for lineno, line in data_lines[::2]:  # each image line is followed by its 2D points line
+            fields = line.split()
+            try:
+                q = [float(v) for v in fields[1:5]]
+            except ValueError:
+                raise DatasetError(
+                    f"{text}:{lineno}: expected 'IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME'"
+                ) from None
+            _check_quaternion(q, f"{text}:{lineno}")
+    elif binary.is_file():
+        data = binary.read_bytes()
+        try:
+            (count,) = struct.unpack_from("<Q", data, 0)
+            offset = 8
+            for _ in range(count):
+                image_id, *q = struct.unpack_from("<i4d", data, offset)
+                end = data.index(b"\0", offset + 64)
+                _check_quaternion(q, f"{binary}: image {image_id}")
+                (num_points,) = struct.unpack_from("<Q", data, end + 1)
+                offset = end + 9 + 24 * num_points
+        except (struct.error, ValueError):
+            raise DatasetError(f"{binary}: file is truncated or not a COLMAP images.bin") from None
+
+
+def _check_quaternion(q: list[float], where: str) -> None:
+    if len(q) != 4 or not np.all(np.isfinite(q)) or float(np.linalg.norm(q)) < 1e-12:
+        raise DatasetError(f"{where}: the rotation quaternion {q} is zero or not finite")
 
 
 def camera_intrinsics(
@@ -192,7 +233,7 @@ def read_points3d_xyz(model_dir: Path) -> np.ndarray:
         return xyz
     if text.is_file():
         rows = []
-        for lineno, line in enumerate(text.read_text().splitlines(), start=1):
+        for lineno, line in enumerate(read_text(text, "COLMAP points file").splitlines(), start=1):
             if not line.strip() or line.startswith("#"):
                 continue
             try:

@@ -16,6 +16,13 @@ Contract:
 - `load_frame(frame, downscale=1)` → (rgb, depth or None, intrinsics scaled to match).
 - `strip_image_suffix(name)`: frame name from an image file name (drops ``./`` and one known image suffix,
   including the 7-Scenes ``.color.png``/``.color.jpg``), e.g. ``frame-000020.color.jpg`` → ``frame-000020``.
+- `decode_image(path, mode)`: the one image decoder. JPEGs are decoded strictly (simplejpeg / libjpeg-turbo with
+  warnings as errors), so a truncated or corrupted JPEG is refused instead of coming out half grey; a PNG without
+  its end chunk is refused as truncated; other formats go through OpenCV. EXIF orientation is never applied
+  (pixels as stored, which is what the datasets' intrinsics describe).
+- Depth files must be single-channel 16-bit integer images (PNG/TIFF, value = depth * `depth_scale`) or
+  single-channel float arrays (`.npy`, 32-bit float TIFF); an 8-bit, multi-channel or JPEG depth file is
+  refused (it would be read as nonsense millimetres).
 Unreadable files raise DatasetError naming the file; missing files raise FileNotFoundError.
 """
 
@@ -25,8 +32,10 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import simplejpeg
 
 from ..errors import DatasetError, InputError
+from ..fileio import read_bytes
 from .base import Frame, Intrinsics
 
 # Suffixes (lower case) recognised as image files.
@@ -53,19 +62,52 @@ def _target_size(width: int, height: int, downscale: float) -> tuple[int, int]:
     return max(1, round(width / downscale)), max(1, round(height / downscale))
 
 
-def _read_unchanged(path: Path) -> np.ndarray:
+_JPEG_MAGIC = b"\xff\xd8\xff"
+_PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+_PNG_END = b"IEND\xaeB`\x82"
+_CV2_MODES = {"unchanged": cv2.IMREAD_UNCHANGED, "grey": cv2.IMREAD_GRAYSCALE, "color": cv2.IMREAD_COLOR}
+
+
+def image_kind(data: bytes) -> str:
+    """ "jpeg", "png" or "other" from the file's first bytes (not its suffix)."""
+    if data.startswith(_JPEG_MAGIC):
+        return "jpeg"
+    return "png" if data.startswith(_PNG_MAGIC) else "other"
+
+
+def decode_image(path: Path, mode: str = "unchanged") -> np.ndarray:
+    """Decode an image file: ``mode`` "unchanged" (as stored: [H, W] or [H, W, C] in BGR(A) order, 8/16-bit or
+    float), "grey" (uint8 [H, W]) or "color" (uint8 BGR [H, W, 3]). Damaged files raise DatasetError."""
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"image file not found: {path}")
-    data = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if data is None:
-        raise DatasetError(f"{path}: cannot decode the image")
-    return data
+    return _decode(read_bytes(path, "image file"), path, mode)
+
+
+def _decode(data: bytes, path: Path, mode: str) -> np.ndarray:
+    if mode not in _CV2_MODES:
+        raise InputError(f"unknown image mode {mode!r}")
+    if not data:
+        raise DatasetError(f"{path}: the image file is empty")
+    kind = image_kind(data)
+    if kind == "jpeg":
+        try:
+            grey = mode == "grey" or (
+                mode == "unchanged" and simplejpeg.decode_jpeg_header(data)[2] == "Gray"
+            )
+            image = simplejpeg.decode_jpeg(data, colorspace="GRAY" if grey else "BGR", strict=True)
+        except ValueError as err:
+            raise DatasetError(f"{path}: damaged JPEG, refused ({err})") from None
+        return np.ascontiguousarray(image[:, :, 0]) if grey else image
+    if kind == "png" and _PNG_END not in data[-64:]:
+        raise DatasetError(f"{path}: truncated PNG (no end chunk), refused")
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), _CV2_MODES[mode])
+    if image is None:
+        raise DatasetError(f"{path}: cannot decode the image (not an image file, or damaged)")
+    return image
 
 
 def load_rgb(path: Path, downscale: float = 1.0, background: float = 1.0) -> np.ndarray:
     """Colour image as float32 RGB [H, W, 3] in [0, 1], optionally downscaled by `downscale` (INTER_AREA)."""
-    data = _read_unchanged(Path(path))
+    data = decode_image(path, "unchanged")
     if data.dtype == np.uint8:
         img = data.astype(np.float32) / 255.0
     elif data.dtype == np.uint16:
@@ -99,15 +141,19 @@ def load_depth(path: Path, depth_scale: float, downscale: float = 1.0) -> np.nda
         if not path.is_file():
             raise FileNotFoundError(f"depth file not found: {path}")
         try:
-            raw = np.load(path)
-        except (OSError, ValueError) as e:
+            raw = np.load(path, allow_pickle=False)
+        except (OSError, ValueError, EOFError) as e:
             raise DatasetError(f"{path}: cannot read the depth array ({e})") from None
+        if not isinstance(raw, np.ndarray) or raw.dtype.kind not in "fiu":
+            raise DatasetError(
+                f"{path}: the depth array must hold numbers, got {getattr(raw, 'dtype', type(raw))}"
+            )
     else:
-        raw = _read_unchanged(path)
-    if raw.ndim == 3:
-        raw = raw[:, :, 0]
-    if raw.ndim != 2:
-        raise DatasetError(f"{path}: depth must be a single-channel image, got shape {raw.shape}")
+        data = read_bytes(path, "depth file")
+        if image_kind(data) == "jpeg":
+            raise DatasetError(f"{path}: depth is a JPEG (lossy, 8-bit); depth must be a 16-bit PNG, refused")
+        raw = _decode(data, path, "unchanged")
+    raw = _check_depth_type(raw, path)
     invalid = ~np.isfinite(raw) if raw.dtype.kind == "f" else np.zeros(raw.shape, dtype=bool)
     if raw.dtype == np.uint16:
         invalid |= raw == 65535
@@ -118,6 +164,22 @@ def load_depth(path: Path, depth_scale: float, downscale: float = 1.0) -> np.nda
     if size != (width, height):
         depth = cv2.resize(depth, size, interpolation=cv2.INTER_NEAREST_EXACT)
     return np.ascontiguousarray(depth, dtype=np.float32)
+
+
+def _check_depth_type(raw: np.ndarray, path: Path) -> np.ndarray:
+    """``raw`` as [H, W] when it is a depth image logs can read; DatasetError otherwise."""
+    if raw.ndim == 3 and raw.shape[2] == 1:
+        raw = raw[:, :, 0]
+    if raw.ndim != 2:
+        raise DatasetError(
+            f"{path}: depth must be a 2-D single-channel image, got shape {raw.shape}, refused"
+        )
+    if raw.dtype.kind == "f" or raw.dtype in (np.uint16, np.int16, np.uint32, np.int32):
+        return raw
+    raise DatasetError(
+        f"{path}: depth is {raw.dtype} ({8 * raw.dtype.itemsize}-bit); depth must be 16-bit integer "
+        f"(value = depth * scale, e.g. millimetres) or float, refused"
+    )
 
 
 def register_depth(

@@ -51,9 +51,11 @@ def load_llff(root: Path, *, downscale: int = 8) -> Dataset:
     if not poses_file.is_file():
         raise FileNotFoundError(f"LLFF poses file not found: {poses_file}")
     try:
-        rows = np.load(poses_file)
-    except (OSError, ValueError) as e:
+        rows = np.load(poses_file, allow_pickle=False)
+    except (OSError, ValueError, EOFError) as e:
         raise DatasetError(f"{poses_file}: cannot read ({e})") from None
+    if not isinstance(rows, np.ndarray) or rows.dtype.kind not in "fiu":
+        raise DatasetError(f"{poses_file}: expected one numeric array of shape [N, 17]")
     if rows.ndim != 2 or rows.shape[1] != 17:
         raise DatasetError(f"{poses_file}: expected an array of shape [N, 17], got {list(rows.shape)}")
     rows = rows.astype(np.float64)

@@ -28,13 +28,13 @@ Contract:
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import DatasetError, InputError
+from ..fileio import read_json
 from ._common import check_unique, image_size, orthonormalize, rigid_inverse
 from .base import Dataset, Frame, Intrinsics
 from .colmap import resolve_undistortion
@@ -55,10 +55,7 @@ def cam_from_world_from_nerf(c2w_opengl: np.ndarray, where: str = "transform_mat
 
 
 def _read_json(path: Path) -> dict:
-    try:
-        data = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise DatasetError(f"{path}:{e.lineno}: invalid JSON ({e.msg})") from None
+    data = read_json(path, "transforms file")
     if not isinstance(data, dict) or not isinstance(data.get("frames"), list):
         raise DatasetError(f"{path}: expected a JSON object with a 'frames' list")
     return data

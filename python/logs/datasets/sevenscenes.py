@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DatasetError, InputError
+from ..fileio import read_text
 from ._common import check_unique, image_size, intrinsics_from_arg, orthonormalize, rigid_inverse
 from .base import Dataset, Frame, Intrinsics
 
@@ -51,7 +52,7 @@ _SPLIT_LINE_RE = re.compile(r"^sequence\s*(\d+)$", re.IGNORECASE)
 def read_pose_file(path: Path) -> np.ndarray:
     """The raw 4x4 matrix of a ``.pose.txt`` file (camera-to-world as stored)."""
     try:
-        values = np.array(path.read_text().split(), dtype=np.float64)
+        values = np.array(read_text(path, "pose file").split(), dtype=np.float64)
     except ValueError as e:
         raise DatasetError(f"{path}: pose file holds a non-number ({e})") from None
     if values.size != 16:
@@ -83,7 +84,7 @@ def _color_path(stem: Path) -> Path | None:
 def _read_split_file(path: Path) -> list[str]:
     """Sequence folder names (``seq-01``) listed in a TrainSplit.txt / TestSplit.txt."""
     sequences = []
-    for lineno, line in enumerate(path.read_text().splitlines(), start=1):
+    for lineno, line in enumerate(read_text(path, "split file").splitlines(), start=1):
         text = line.strip()
         if not text:
             continue
@@ -109,7 +110,7 @@ def read_depth_intrinsics(root: Path) -> tuple[float, float, float, float]:
     if not path.is_file():
         return NOMINAL_DEPTH_INTRINSICS
     try:
-        k = np.array(path.read_text().split(), dtype=np.float64)
+        k = np.array(read_text(path, "intrinsics file").split(), dtype=np.float64)
     except ValueError as e:
         raise DatasetError(f"{path}: intrinsics file holds a non-number ({e})") from None
     if k.size != 9 or not np.all(np.isfinite(k)) or k[0] <= 0 or k[4] <= 0:

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DatasetError, InputError
+from ..fileio import read_text
 from .base import Dataset, Frame
 from .images import strip_image_suffix
 
@@ -35,7 +36,7 @@ def read_name_list(path: Path) -> list[tuple[int, str]]:
     if not path.is_file():
         raise FileNotFoundError(f"name list not found: {path}")
     entries = []
-    for lineno, line in enumerate(path.read_text().splitlines(), start=1):
+    for lineno, line in enumerate(read_text(path, "name list").splitlines(), start=1):
         text = line.split("#", 1)[0].strip()
         if text:
             entries.append((lineno, strip_image_suffix(text)))

@@ -17,7 +17,6 @@ Contract:
 from __future__ import annotations
 
 import hashlib
-import os
 from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
@@ -25,8 +24,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..errors import DatasetError
+from ..errors import DatasetError, OutputError
+from ..fileio import write_bytes
 from .base import Frame, Intrinsics
+from .images import decode_image
 
 # COLMAP camera model → (number of params, function params → (fx, fy, cx, cy, opencv coeffs)).
 _COLMAP_MODELS = {
@@ -93,21 +94,19 @@ def _write_remapped(
 ) -> None:
     if dst.is_file() and dst.stat().st_mtime >= src.stat().st_mtime:
         return
-    data = cv2.imread(str(src), cv2.IMREAD_UNCHANGED)
-    if data is None:
-        raise DatasetError(f"{src}: cannot decode the image to undistort it")
+    data = decode_image(src, "unchanged")
     if (data.shape[1], data.shape[0]) != size:
         raise DatasetError(
             f"{src}: image is {data.shape[1]}x{data.shape[0]} but its camera is {size[0]}x{size[1]}"
         )
     out = cv2.remap(data, maps[0], maps[1], interpolation, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    ok, encoded = cv2.imencode(".png", out)
+    if not ok:
+        raise DatasetError(f"{src}: cannot encode the undistorted image")
     try:
         dst.parent.mkdir(parents=True, exist_ok=True)
-        tmp = dst.with_name(dst.stem + f".tmp{os.getpid()}.png")
-        if not cv2.imwrite(str(tmp), out):
-            raise OSError(f"cv2.imwrite failed for {tmp}")
-        os.replace(tmp, dst)
-    except OSError as e:
+        write_bytes(dst, encoded.tobytes())
+    except (OSError, OutputError) as e:
         raise DatasetError(
             f"cannot write the undistorted image {dst} ({e}); pass another cache_dir to the reader"
         ) from None
