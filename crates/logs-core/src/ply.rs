@@ -18,7 +18,8 @@
 //! The SH degree is inferred from the number of `f_rest_*` properties (0, 9, 24, 45 → degree 0..3). Properties
 //! may come in any order, as `float`/`float32` or `double`/`float64`; unknown properties (normals, colours,
 //! anything other tools add, also list properties) are skipped, and so are elements other than `vertex`.
-//! `binary_little_endian`, `binary_big_endian` and `ascii` payloads are read. Every malformed input — bad magic,
+//! `binary_little_endian`, `binary_big_endian` and `ascii` payloads are read; an ASCII record is one line (a row
+//! with a value too many or too few, or more rows than declared, is an error at that row). Every malformed input — bad magic,
 //! header errors, duplicate or missing properties, a wrong `f_rest` count, truncation, non-finite values
 //! (including doubles outside the f32 range), zero quaternions — is an [`Error::Format`] naming the file and the
 //! problem; nothing here panics on input.
@@ -83,11 +84,18 @@ pub fn read_ply_from<R: Read>(reader: R, name_for_errors: &str) -> Result<Gaussi
     let mut builder = Builder::new(&layout, vertex_count, name);
     match header.encoding {
         Encoding::Ascii => {
-            let mut tokens = Tokens::new(r, name);
+            let mut tokens = Tokens::new(r, name, header.lines);
             for element in &header.elements[..vertex_index] {
                 skip_ascii_element(&mut tokens, element)?;
             }
             read_ascii_vertices(&mut tokens, &layout, vertex_count, &mut builder)?;
+            if vertex_index + 1 == header.elements.len() && tokens.next_line()? {
+                let line = tokens.line_number;
+                return Err(format_error(
+                    name,
+                    format!("line {line}: more rows than the header's {vertex_count} vertices"),
+                ));
+            }
         }
         Encoding::BinaryLittleEndian | Encoding::BinaryBigEndian => {
             let big_endian = header.encoding == Encoding::BinaryBigEndian;
@@ -306,6 +314,8 @@ impl ElementDef {
 struct Header {
     encoding: Encoding,
     elements: Vec<ElementDef>,
+    /// Lines up to and including `end_header` (ASCII errors name file lines).
+    lines: u64,
 }
 
 fn format_error(name: &str, message: impl Into<String>) -> Error {
@@ -350,7 +360,9 @@ fn read_header<R: BufRead>(r: &mut R, name: &str) -> Result<Header> {
     let mut budget = MAX_HEADER_BYTES;
     let mut encoding = None;
     let mut elements: Vec<ElementDef> = Vec::new();
+    let mut lines = 1;
     for line_number in 2.. {
+        lines = line_number;
         let terminated = read_header_line(r, &mut budget, &mut buf).map_err(|e| read_error(name, e))?;
         let line = std::str::from_utf8(&buf)
             .map_err(|_| format_error(name, format!("header line {line_number} is not valid text")))?;
@@ -428,7 +440,7 @@ fn read_header<R: BufRead>(r: &mut R, name: &str) -> Result<Header> {
     let Some(encoding) = encoding else {
         return Err(format_error(name, "the header has no 'format' line"));
     };
-    Ok(Header { encoding, elements })
+    Ok(Header { encoding, elements, lines })
 }
 
 // ---------------------------------------------------------------------------------------------------------------
@@ -790,45 +802,73 @@ fn read_binary_vertices<R: BufRead>(
 // ASCII payload
 // ---------------------------------------------------------------------------------------------------------------
 
-/// Whitespace-separated tokens of the ASCII payload, line by line.
+/// The ASCII payload, one record per line (as every PLY writer writes it): a record's values must fill its line
+/// exactly, so a row with a number too many or too few is an error at that row instead of shifting every later
+/// record. Blank lines are skipped.
 struct Tokens<'a, R> {
     r: R,
     name: &'a str,
     line: String,
     pos: usize,
+    /// File line number of `line`.
+    line_number: u64,
 }
 
 impl<'a, R: BufRead> Tokens<'a, R> {
-    fn new(r: R, name: &'a str) -> Self {
-        Self { r, name, line: String::new(), pos: 0 }
+    fn new(r: R, name: &'a str, header_lines: u64) -> Self {
+        Self { r, name, line: String::new(), pos: 0, line_number: header_lines }
     }
 
-    /// The next token, or `None` at the end of the file.
-    fn next(&mut self) -> Result<Option<&str>> {
+    /// Move to the next line that holds a token; `false` at the end of the file.
+    fn next_line(&mut self) -> Result<bool> {
         loop {
-            let rest = &self.line[self.pos..];
-            let start = self.pos + (rest.len() - rest.trim_start_matches(|c: char| c.is_ascii_whitespace()).len());
-            let rest = &self.line[start..];
-            let len = rest.find(|c: char| c.is_ascii_whitespace()).unwrap_or(rest.len());
-            if len > 0 {
-                self.pos = start + len;
-                return Ok(Some(&self.line[start..start + len]));
-            }
             self.line.clear();
             self.pos = 0;
             match self.r.read_line(&mut self.line) {
-                Ok(0) => return Ok(None),
-                Ok(_) => {}
+                Ok(0) => return Ok(false),
+                Ok(_) => self.line_number += 1,
                 Err(e) if e.kind() == io::ErrorKind::InvalidData => {
                     return Err(format_error(self.name, "the ASCII payload is not valid text"))
                 }
                 Err(e) => return Err(read_error(self.name, e)),
             }
+            if self.line.bytes().any(|b| !b.is_ascii_whitespace()) {
+                return Ok(true);
+            }
         }
+    }
+
+    /// The next token of the current line, or `None` at its end.
+    fn next_on_line(&mut self) -> Option<&str> {
+        let rest = &self.line[self.pos..];
+        let start = self.pos + (rest.len() - rest.trim_start_matches(|c: char| c.is_ascii_whitespace()).len());
+        let rest = &self.line[start..];
+        let len = rest.find(|c: char| c.is_ascii_whitespace()).unwrap_or(rest.len());
+        if len == 0 {
+            return None;
+        }
+        self.pos = start + len;
+        Some(&self.line[start..start + len])
     }
 }
 
-/// Consume one ASCII record; store float slots into `values`.
+/// A record's line ran out of values: the file was cut there (the last line), or the row is short.
+fn short_line<R: BufRead>(
+    tokens: &mut Tokens<R>,
+    element: &str,
+    index: u64,
+    count: u64,
+    line: u64,
+    taken: usize,
+) -> Error {
+    let at_end = tokens.r.fill_buf().map(|rest| rest.is_empty()).unwrap_or(false);
+    if at_end && !tokens.line.ends_with('\n') {
+        return truncated(tokens.name, element, index, count);
+    }
+    format_error(tokens.name, format!("{element} {index} (line {line}): the line ends after {taken} values"))
+}
+
+/// Consume one ASCII record (one line); store float slots into `values`.
 fn read_ascii_record<R: BufRead>(
     tokens: &mut Tokens<R>,
     props: &[(Option<usize>, PropType)],
@@ -839,10 +879,16 @@ fn read_ascii_record<R: BufRead>(
     count: u64,
 ) -> Result<()> {
     let name = tokens.name;
+    if !tokens.next_line()? {
+        return Err(truncated(name, element, index, count));
+    }
+    let line = tokens.line_number;
+    let mut taken = 0usize;
     for &(slot, ty) in props {
-        let Some(token) = tokens.next()? else {
-            return Err(truncated(name, element, index, count));
+        let Some(token) = tokens.next_on_line() else {
+            return Err(short_line(tokens, element, index, count, line, taken));
         };
+        taken += 1;
         match ty {
             PropType::Scalar(s) => {
                 if let Some(slot) = slot {
@@ -863,12 +909,19 @@ fn read_ascii_record<R: BufRead>(
                     )
                 })?;
                 for _ in 0..n {
-                    if tokens.next()?.is_none() {
-                        return Err(truncated(name, element, index, count));
+                    if tokens.next_on_line().is_none() {
+                        return Err(short_line(tokens, element, index, count, line, taken));
                     }
+                    taken += 1;
                 }
             }
         }
+    }
+    if tokens.next_on_line().is_some() {
+        return Err(format_error(
+            name,
+            format!("{element} {index} (line {line}): more values than the header's properties ({taken})"),
+        ));
     }
     Ok(())
 }

@@ -849,3 +849,37 @@ fn speed_100k_sh3() {
     assert_eq!(ply.payload["vertex"].len(), g.len());
     assert!(best[1] < 1.0, "reading 100k Gaussians took {:.3} s", best[1]);
 }
+
+/// ASCII rows are records: a row with a value too many or too few, or a row beyond the declared count, is an
+/// error at that row (it used to shift every later vertex by one value).
+#[test]
+fn ascii_rows_with_the_wrong_number_of_values_are_errors() {
+    let g = scene(31, 3, 0);
+    let text = String::from_utf8(encode("ascii", &[vertex_elem(&g)])).unwrap();
+    let h = text.find("end_header\n").unwrap() + 11;
+    let header_lines = text[..h].lines().count();
+    let rows: Vec<&str> = text[h..].lines().collect();
+    assert_eq!(rows.len(), 3);
+    let with_rows = |rows: &[String]| format!("{}{}\n", &text[..h], rows.join("\n"));
+    let mut longer: Vec<String> = rows.iter().map(|r| r.to_string()).collect();
+    longer[1].push_str(" 0.5");
+    let message = err_message(with_rows(&longer).as_bytes());
+    let line = header_lines + 2;
+    assert!(
+        message.contains(&format!("vertex 1 (line {line}): more values than the header's properties")),
+        "{message}"
+    );
+    let mut shorter: Vec<String> = rows.iter().map(|r| r.to_string()).collect();
+    shorter[0] = shorter[0].rsplit_once(' ').unwrap().0.to_string();
+    let message = err_message(with_rows(&shorter).as_bytes());
+    let line = header_lines + 1;
+    assert!(message.contains(&format!("vertex 0 (line {line}): the line ends after")), "{message}");
+    let mut extra: Vec<String> = rows.iter().map(|r| r.to_string()).collect();
+    extra.push(rows[0].to_string());
+    let message = err_message(with_rows(&extra).as_bytes());
+    assert!(message.contains("more rows than the header's 3 vertices"), "{message}");
+    // Blank lines and CRLF line ends are still fine.
+    let mut spaced: Vec<String> = rows.iter().map(|r| format!("{r}\r")).collect();
+    spaced.insert(1, String::new());
+    assert_same(&g, &read_bytes(with_rows(&spaced).as_bytes()).unwrap());
+}
