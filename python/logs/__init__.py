@@ -7,7 +7,7 @@ Conventions (the same everywhere in the package):
 
 The public API, imported lazily (``import logs`` stays fast; pycolmap and OpenCV load on first use):
 ``Gaussians``, ``Camera``, ``render`` (the Rust core), ``build_map`` / ``MapConfig`` (mapping),
-``Localizer`` / ``LocalizeConfig`` (localization), ``MapInfo`` (a map directory), ``load_dataset``,
+``Localizer`` / ``LocalizeConfig`` (localization), ``Map`` / ``MapInfo`` (a map directory), ``load_dataset``,
 ``read_poses`` / ``write_poses`` (metrics: ``logs.evaluate.evaluate``).
 """
 
@@ -26,6 +26,7 @@ _EXPORTS = {
     "MapConfig": "logs.mapping",
     "Localizer": "logs.localize",
     "LocalizeConfig": "logs.localize",
+    "Map": "logs.mapdir",
     "MapInfo": "logs.mapdir",
     "load_dataset": "logs.datasets",
     "read_poses": "logs.poses",

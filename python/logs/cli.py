@@ -54,9 +54,15 @@ def _terminate(signum: int, frame: FrameType | None) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     try:
-        args = build_parser().parse_args(argv)
+        args, unknown = build_parser().parse_known_args(argv)
     except SystemExit as done:  # --help, or a bad option (already reported in one line)
         return done.code if isinstance(done.code, int) else 2
+    if unknown:
+        print(
+            f"logs {args.command}: error: unrecognized arguments: {' '.join(unknown)} (see --help)",
+            file=sys.stderr,
+        )
+        return 2
     # After the imports: pycolmap's logging installs a handler that prints a C++ stack trace on SIGTERM.
     previous = signal.signal(signal.SIGTERM, _terminate)
     try:

@@ -216,15 +216,15 @@ def load_features(path: str | os.PathLike[str]) -> dict[str, Features]:
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"feature file not found: {path}")
+    keys = ("names", "counts", "keypoints", "scales", "orientations", "descriptors")
     try:
         with np.load(path, allow_pickle=False) as data:
-            arrays = {
-                k: data[k] for k in ("names", "counts", "keypoints", "scales", "orientations", "descriptors")
-            }
-    except KeyError as err:
-        raise MapFormatError(f"{path}: damaged feature file (no array {err})") from None
+            arrays = {k: data[k] for k in keys if k in data.files}
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
         raise MapFormatError(f"{path}: damaged feature file ({err})") from None
+    missing = [k for k in keys if k not in arrays]
+    if missing:
+        raise MapFormatError(f"{path}: damaged feature file (no array {missing[0]!r})")
     names, counts = arrays["names"], arrays["counts"]
     kp, sc, ori, desc = (arrays[k] for k in ("keypoints", "scales", "orientations", "descriptors"))
     total = len(kp)

@@ -119,7 +119,9 @@ class Localizer:
         self.info: MapInfo = self.map.info
         self.coarse = CoarseLocalizer.from_map(self.map, self.config.coarse)
         self.gaussians = self.map.gaussians if self.config.refine else None
-        self.downscale = float(self.config.downscale or self.info.downscale)
+        self.downscale = float(
+            self.info.downscale if self.config.downscale is None else self.config.downscale
+        )
         views = self.info.mapping
         self.anchors = None  # only what refinement with alignment needs (poses checked by `Map.load`)
         use_anchors = self.config.refine and self.config.align

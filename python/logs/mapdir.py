@@ -34,7 +34,14 @@ import numpy as np
 
 from logs.datasets.base import Intrinsics
 from logs.errors import InputError, MapFormatError
-from logs.fileio import OutputDir, directory_kind, read_json, write_json
+from logs.fileio import (
+    MAP_BYTES_PER_FILE_BYTE,
+    OutputDir,
+    check_memory,
+    directory_kind,
+    read_json,
+    write_json,
+)
 from logs.poses import check_pose
 
 if TYPE_CHECKING:
@@ -262,6 +269,7 @@ class Map:
         from logs import _core
 
         path = self.require("gaussians").part("gaussians")
+        check_memory(MAP_BYTES_PER_FILE_BYTE * path.stat().st_size, f"loading the map {path}")
         return _core.Gaussians.load(path)
 
     def sparse_model(self) -> SparseModel:

@@ -58,7 +58,7 @@ def pose_recovery(
     if not names:
         raise InputError(f"{map_dir}: the map has no query images to run the protocol on")
     gaussians = map_.gaussians
-    downscale = float(downscale or info.downscale)
+    downscale = float(info.downscale if downscale is None else downscale)
     deltas = sample_preset(preset, len(names), seed, translation_scale=1.0 / scale)
     truth, starts, estimates, records, seconds = {}, {}, {}, [], []
     for name, delta in zip(names, deltas, strict=True):

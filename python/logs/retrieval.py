@@ -75,11 +75,13 @@ class RetrievalIndex:
             raise FileNotFoundError(f"no retrieval index: {path}")
         try:
             with np.load(path, allow_pickle=False) as data:
-                names, centers, vectors = data["names"], data["centers"], data["vectors"]
-        except KeyError as err:
-            raise MapFormatError(f"{path}: damaged retrieval index (no array {err})") from None
+                arrays = {k: data[k] for k in ("names", "centers", "vectors") if k in data.files}
         except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
             raise MapFormatError(f"{path}: damaged retrieval index ({err})") from None
+        missing = [k for k in ("names", "centers", "vectors") if k not in arrays]
+        if missing:
+            raise MapFormatError(f"{path}: damaged retrieval index (no array {missing[0]!r})")
+        names, centers, vectors = arrays["names"], arrays["centers"], arrays["vectors"]
         k = len(centers)
         if (
             names.ndim != 1

@@ -55,6 +55,10 @@ def opencv_distortion(
         raise DatasetError(f"{where}: camera model {model_name} needs {count} parameters, got {len(values)}")
     fx, fy, cx, cy, coeffs = convert(values)
     coeffs = tuple(float(c) for c in coeffs)
+    if not (np.isfinite([fx, fy, cx, cy, *coeffs]).all() and fx > 0 and fy > 0):
+        raise DatasetError(
+            f"{where}: camera parameters {values} need positive focal lengths and finite values"
+        )
     if not any(coeffs):
         coeffs = ()
     return fx, fy, cx, cy, coeffs
