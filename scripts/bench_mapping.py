@@ -16,7 +16,8 @@ DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 CASES = {
     # 50 mapping frames: index multiple of 20 (the flat reader's default split); queries: the other 50.
     "redkitchen-50": (DATA / "7scenes-redkitchen", "7scenes", {}, "sensor"),
-    "redkitchen-10": (DATA / "7scenes-redkitchen", "7scenes", {"train_count": 10}, "sensor"),
+    # Few-shot: frames 0, 100, ..., 900 (every 5th of the 50); queries: the same 50 (index 10 mod 20).
+    "redkitchen-10": (DATA / "7scenes-redkitchen", "7scenes", {"train_every": 5}, "sensor"),
     # LLFF few-shot: one image in five maps; queries are the rest (no depth).
     "fern": (DATA / "llff-fern", "llff", {"train_every": 5}, "none"),
 }
@@ -29,6 +30,7 @@ def main() -> None:
     parser.add_argument("--downscale", type=float, default=2.0)
     parser.add_argument("--out", type=Path, default=Path("/tmp/logs-bench-maps"))
     args = parser.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
     for case in args.cases:
         path, fmt, split, depth = CASES[case]
         downscale = 1.0 if fmt == "llff" else args.downscale  # fern images_8 are already 504x378

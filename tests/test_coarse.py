@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from redkitchen_frames import AVAILABLE, MISSING_REASON, half_size_frame
 
-from logs.coarse import CoarseConfig, CoarseLocalizer
+from logs.coarse import CoarseConfig, CoarseLocalizer, _Attempt
 from logs.errors import InputError
 from logs.evaluate import pose_errors
 from logs.features import Features
@@ -52,6 +52,38 @@ def test_held_out_queries_localize_within_a_few_cm(setup):
         proj = np.stack([k.fx * cam[:, 0] / cam[:, 2] + k.cx, k.fy * cam[:, 1] / cam[:, 2] + k.cy], axis=1)
         err = np.linalg.norm(proj - result.inlier_keypoints, axis=1)
         assert np.all(err < 12.0)
+
+
+def test_a_small_map_ranks_every_image_by_its_correspondences(setup):
+    map_dir, _, queries = setup
+    exhaustive = CoarseLocalizer.load(map_dir).localize_frame(queries[0])
+    assert exhaustive.mode == "exhaustive" and exhaustive.path == "place 1"
+    assert exhaustive.attempts[0]["images"] == exhaustive.retrieved == exhaustive.place
+    retrieval = CoarseLocalizer.load(
+        map_dir, replace(CoarseConfig(), exhaustive_max_images=0)
+    ).localize_frame(queries[0])
+    assert retrieval.mode == "retrieval" and retrieval.ok
+    assert pose_errors(exhaustive.cam_from_world, queries[0].cam_from_world)[0] < 0.05
+
+
+def test_when_no_place_gives_a_pose_the_images_are_tried_one_by_one(setup, monkeypatch):
+    """PnP failing on every multi-image place (forced here; it happens with wrong places) falls back to the
+    ranked images alone, in order, and reports which one gave the pose."""
+    map_dir, _, queries = setup
+    real = CoarseLocalizer._try_place
+
+    def places_fail(self, cache, place, camera, timings):
+        if len(place) > 1:
+            return _Attempt("pnp_failed", "forced", num_correspondences=1)
+        return real(self, cache, place, camera, timings)
+
+    monkeypatch.setattr(CoarseLocalizer, "_try_place", places_fail)
+    result = CoarseLocalizer.load(map_dir).localize_frame(queries[0])
+    assert result.ok and result.path == "image 1", result.attempts
+    assert [a["try"] for a in result.attempts] == ["place 1", "image 1"]
+    assert result.attempts[0]["reason"] == "pnp_failed" and result.attempts[1]["reason"] is None
+    assert result.place == [result.retrieved[0]]
+    assert pose_errors(result.cam_from_world, queries[0].cam_from_world)[0] < 0.1
 
 
 def test_textureless_query_fails_cleanly(setup):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -12,13 +13,13 @@ import pytest
 from logs import _core
 from logs.coarse import CoarseLocalizer
 from logs.datasets import load_dataset
-from logs.datasets.base import Intrinsics
+from logs.datasets.base import Frame, Intrinsics
 from logs.errors import InputError
 from logs.evaluate import pose_errors
 from logs.features import read_grey
 from logs.localize import LocalizeConfig, Localizer
 from logs.mapdir import MapInfo
-from logs.mapping import MapConfig, build_map, initial_gaussians, warp_depth
+from logs.mapping import LoadedView, MapConfig, build_map, depth_points, initial_gaussians, warp_depth
 from logs.sfm import SparseModel
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
@@ -50,6 +51,21 @@ def test_warp_depth_into_the_same_camera_is_identity_and_moves_with_the_camera()
     moved[2, 3] = -0.5  # camera centre at z = +0.5: the camera stepped forward, the wall is 1.5 away
     warped = warp_depth(depth, intr, pose, intr, moved)
     assert np.allclose(warped[warped > 0], 1.5, atol=1e-5) and (warped > 0).mean() > 0.5
+
+
+def test_depth_points_back_project_the_depth_once_per_voxel():
+    intr = Intrinsics(40.0, 40.0, 20.0, 15.0, 40, 30)
+    frame = Frame("a", Path("a.png"), intr, np.eye(4))
+    color = np.full((30, 40, 3), 0.5, np.float32)
+    view = LoadedView(frame, intr, color, np.full((30, 40), 2.0, np.float32), None)
+    points, colors = depth_points([view], stride=4)
+    assert len(points) == 10 * 7 and colors.dtype == np.uint8 and (colors == 128).all()
+    np.testing.assert_allclose(points[:, 2], 2.0)  # on the plane z = 2 in front of the camera
+    assert np.abs(points[:, 0]).max() < 1.0 and np.abs(points[:, 1]).max() < 0.8  # inside the view
+    twice, _ = depth_points([view, view], stride=4)
+    assert len(twice) == len(points), "a second view of the same surface adds no point"
+    none = LoadedView(frame, intr, color, None, None)
+    assert depth_points([none], stride=4)[0].shape == (0, 3)
 
 
 @pytest.fixture(scope="module")
@@ -96,6 +112,13 @@ def test_map_records_where_it_renders_each_mapping_view_best(small_map, tmp_path
     assert pose_errors(refined["cam_from_world"], refined["map_frame_cam_from_world"])[0] < 0.1
     unaligned = Localizer(out, LocalizeConfig(align=False)).refine(frame, coarse)
     np.testing.assert_array_equal(unaligned["cam_from_world"], refined["map_frame_cam_from_world"])
+    # Refinement that is rejected keeps the PnP pose, which is in the given frame: it is not moved.
+    facing_away = dataclasses.replace(
+        coarse, cam_from_world=np.diag([-1.0, 1.0, -1.0, 1.0]) @ coarse.cam_from_world
+    )
+    rejected = Localizer(out).refine(frame, facing_away)
+    assert not rejected["accepted"] and not rejected["alignment"]["applied"], rejected["alignment"]
+    np.testing.assert_array_equal(rejected["cam_from_world"], facing_away.cam_from_world)
     # A map written before map-optimal poses were recorded still localizes, unaligned, and says why.
     old = tmp_path / "old-map"
     shutil.copytree(out, old)

@@ -1,25 +1,34 @@
-"""Coarse localization: retrieval, covisibility clustering, SIFT matching, 2D-3D lifting, PnP-RANSAC.
+"""Coarse localization: image ranking, places, SIFT matching, 2D-3D lifting, PnP-RANSAC with fallbacks.
 
 Contract of `CoarseLocalizer.localize(image, intrinsics)`:
 1. SIFT of the query (grey ``[H, W]``, same pixel convention as the map: centres at +0.5).
-2. Retrieval: the ``top_k`` mapping images by VLAD cosine similarity (`logs.retrieval`).
-3. Covisibility clustering (hloc semantics): retrieved images that share at least ``min_covisible_points``
-   3D points, directly or through other retrieved images, form a place; places are tried in order of size
-   (most retrieved images first; ties by best retrieval rank).
-4. Per place: the query is matched to each of its images (`match_mutual_nn`); each match whose mapping
-   keypoint has a triangulated point gives a 2D-3D correspondence (duplicates removed; with
-   ``match_triangulated_only`` the query is matched only to those keypoints: faster, ratio test against
-   fewer competitors); PnP-RANSAC with
+2. Which mapping images to match, by the map's size (``exhaustive_max_images``, default 30):
+   - **small maps** (few-shot: at most ``exhaustive_max_images`` images): the query is matched against every
+     mapping image and the images are ranked by their number of 2D-3D correspondences (verified matches whose
+     mapping keypoint has a triangulated point); the first place is the ``top_k`` best-ranked images pooled
+     (mode ``"exhaustive"``). A global descriptor over ten images ranks them poorly; matching them all costs
+     about 20 ms an image.
+   - **larger maps**: the ``top_k`` mapping images by VLAD cosine similarity (`logs.retrieval`), grouped by
+     covisibility (hloc semantics: retrieved images sharing at least ``min_covisible_points`` 3D points,
+     directly or through other retrieved images, form a place); places are tried in order of size (most
+     retrieved images first; ties by best retrieval rank) and the one whose pose has the most inliers wins
+     (mode ``"retrieval"``).
+3. Matching (`match_mutual_nn`, once per query and mapping image): each match whose mapping keypoint has a
+   triangulated point gives a 2D-3D correspondence (duplicates removed; with ``match_triangulated_only`` the
+   query is matched only to those keypoints: faster, ratio test against fewer competitors). PnP-RANSAC with
    ``ransac_max_error`` px (12, the authors' value) and non-linear refinement on the inliers
    (`pycolmap.estimate_and_refine_absolute_pose`, fixed seed, focal length fixed).
+4. **Fallbacks**: when no place gives a pose, the ranked (or retrieved) images are tried one by one, in rank
+   order, and the first that gives a pose is taken. ``path`` says which attempt gave the pose
+   (``"place 1"``, ``"place 2"``, ``"image 3"`` = the third-ranked image alone) and ``attempts`` lists every try.
 5. Inliers are the correspondences that lie in front of the camera and reproject within ``ransac_max_error``
-   px under the refined pose (recounted after refinement, so every reported inlier satisfies this). The place
-   whose pose has the most inliers wins (hloc). A pose needs at least ``min_inliers`` inliers.
+   px under the refined pose (recounted after refinement, so every reported inlier satisfies this). A pose
+   needs at least ``min_inliers`` inliers.
 The result is never a fallback pose: on failure ``status == "failed"``, ``cam_from_world is None`` and
-``reason`` is one of ``"no_matches"`` (no query keypoint matched any place image), ``"too_few_2d3d"``
-(fewer than ``min_correspondences`` 2D-3D correspondences in every place) or ``"pnp_failed"`` (RANSAC found
-no pose with ``min_inliers`` inliers); ``detail`` says more. When places fail differently, the reason of the
-place that got furthest is reported. Timings are seconds per stage.
+``reason`` is one of ``"no_matches"`` (no query keypoint matched any tried image), ``"too_few_2d3d"``
+(fewer than ``min_correspondences`` 2D-3D correspondences in every attempt) or ``"pnp_failed"`` (RANSAC found
+no pose with ``min_inliers`` inliers); ``detail`` says more. When attempts fail differently, the reason of the
+one that got furthest is reported. Timings are seconds per stage.
 """
 
 from __future__ import annotations
@@ -60,7 +69,9 @@ class CoarseConfig:
     """Settings of the coarse localizer."""
 
     sift: SiftConfig = field(default_factory=SiftConfig)
-    top_k: int = 5  # retrieved mapping images (paper: 5-13)
+    top_k: int = 5  # retrieved (or best-ranked) mapping images (paper: 5-13)
+    # Maps with at most this many images match the query against all of them (few-shot); larger ones retrieve.
+    exhaustive_max_images: int = 30
     min_covisible_points: int = 1  # shared 3D points that link two retrieved images into one place
     ratio: float = 0.8  # ratio test on descriptor angles
     match_triangulated_only: bool = False  # match only mapping keypoints with a 3D point (faster)
@@ -87,6 +98,9 @@ class CoarseResult:
     inlier_keypoints: np.ndarray  # [M, 2] float64, query 2D points of the PnP inliers
     inlier_points3d: np.ndarray  # [M, 3] float64, their 3D points (world)
     timings: dict[str, float]  # seconds: features, retrieval, clustering, matching, pnp, total
+    mode: str = "retrieval"  # "exhaustive" (small map: every image matched and ranked) or "retrieval"
+    path: str | None = None  # which attempt gave the pose: "place K" or "image K" (rank K); None when failed
+    attempts: list[dict] = field(default_factory=list)  # every try: images, reason (None = pose), inliers
 
     @property
     def ok(self) -> bool:
@@ -159,37 +173,72 @@ class CoarseLocalizer:
             raise InputError(
                 f"query is {image.shape[1]}x{image.shape[0]} but intrinsics say {intrinsics.width}x{intrinsics.height}"
             )
-        timings: dict[str, float] = {}
+        timings: dict[str, float] = {"matching": 0.0, "pnp": 0.0}
         t_start = time.perf_counter()
         query = extract_sift(image, cfg.sift)
         timings["features"] = time.perf_counter() - t_start
+        cache = _Correspondences(self, query, timings)
+        names = self.model.image_names
 
         t0 = time.perf_counter()
-        retrieved, _ = self.index.query(query.descriptors, min(cfg.top_k, len(self.index.names)))
-        timings["retrieval"] = time.perf_counter() - t0
+        mode = "exhaustive" if len(names) <= cfg.exhaustive_max_images else "retrieval"
+        if mode == "exhaustive":
+            counts = np.array([len(cache.of(i)) for i in range(len(names))])
+            ranked = [int(i) for i in np.argsort(-counts, kind="stable") if counts[i] > 0]
+            retrieved = [names[i] for i in ranked[: cfg.top_k]]
+            places = [ranked[: cfg.top_k]] if ranked else []
+            timings["retrieval"] = time.perf_counter() - t0 - timings["matching"]
+            timings["clustering"] = 0.0
+        else:
+            retrieved, _ = self.index.query(query.descriptors, min(cfg.top_k, len(self.index.names)))
+            ranked = [self._image_index[n] for n in retrieved]
+            timings["retrieval"] = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            places = self.covisibility_clusters(ranked)
+            timings["clustering"] = time.perf_counter() - t0
 
-        t0 = time.perf_counter()
-        places = self.covisibility_clusters([self._image_index[n] for n in retrieved])
-        timings["clustering"] = time.perf_counter() - t0
-
-        timings["matching"] = 0.0
-        timings["pnp"] = 0.0
         camera = colmap_camera(intrinsics)
         best: _Attempt | None = None
         best_place: list[int] = []
+        path = None
+        attempts: list[dict] = []
         worst_failure: _Attempt | None = None
-        for place in places:
-            attempt = self._try_place(query, place, camera, timings)
-            if attempt.reason is None:
-                if best is None or attempt.num_inliers > best.num_inliers:
-                    best, best_place = attempt, place
-            elif worst_failure is None or _REASON_RANK[attempt.reason] > _REASON_RANK[worst_failure.reason]:
+
+        def record(attempt: _Attempt, images: list[int], label: str) -> None:
+            nonlocal worst_failure
+            attempts.append(
+                {
+                    "try": label,
+                    "images": [names[i] for i in images],
+                    "reason": attempt.reason,
+                    "inliers": attempt.num_inliers,
+                }
+            )
+            if attempt.reason is not None and (
+                worst_failure is None or _REASON_RANK[attempt.reason] > _REASON_RANK[worst_failure.reason]
+            ):
                 worst_failure = attempt
+
+        for k, place in enumerate(places, start=1):
+            attempt = self._try_place(cache, place, camera, timings)
+            record(attempt, place, f"place {k}")
+            if attempt.reason is None and (best is None or attempt.num_inliers > best.num_inliers):
+                best, best_place, path = attempt, place, f"place {k}"
+        if best is None:  # no place gave a pose: each image alone, in rank order, until one does
+            tried = {tuple(place) for place in places}
+            for k, image in enumerate(ranked, start=1):
+                if (image,) in tried:
+                    continue
+                attempt = self._try_place(cache, [image], camera, timings)
+                record(attempt, [image], f"image {k}")
+                if attempt.reason is None:
+                    best, best_place, path = attempt, [image], f"image {k}"
+                    break
         timings["total"] = time.perf_counter() - t_start
 
-        empty2 = np.zeros((0, 2))
+        common = {"retrieved": retrieved, "keypoints": query.keypoints, "timings": timings, "mode": mode}
         if best is None:
-            failure = worst_failure or _Attempt(REASON_NO_MATCHES, "nothing retrieved")
+            failure = worst_failure or _Attempt(REASON_NO_MATCHES, "no mapping image matched the query")
             return CoarseResult(
                 status=STATUS_FAILED,
                 reason=failure.reason,
@@ -197,12 +246,11 @@ class CoarseLocalizer:
                 cam_from_world=None,
                 num_inliers=failure.num_inliers,
                 num_correspondences=failure.num_correspondences,
-                retrieved=retrieved,
                 place=[],
-                keypoints=query.keypoints,
-                inlier_keypoints=empty2,
+                inlier_keypoints=np.zeros((0, 2)),
                 inlier_points3d=np.zeros((0, 3)),
-                timings=timings,
+                attempts=attempts,
+                **common,
             )
         return CoarseResult(
             status=STATUS_OK,
@@ -211,12 +259,12 @@ class CoarseLocalizer:
             cam_from_world=best.pose,
             num_inliers=best.num_inliers,
             num_correspondences=best.num_correspondences,
-            retrieved=retrieved,
-            place=[self.model.image_names[i] for i in best_place],
-            keypoints=query.keypoints,
+            place=[names[i] for i in best_place],
             inlier_keypoints=best.inlier_keypoints,
             inlier_points3d=best.inlier_points3d,
-            timings=timings,
+            path=path,
+            attempts=attempts,
+            **common,
         )
 
     def covisibility_clusters(self, image_indices: list[int]) -> list[list[int]]:
@@ -251,27 +299,13 @@ class CoarseLocalizer:
         )
 
     def _try_place(
-        self, query: Features, place: list[int], camera: pycolmap.Camera, timings: dict[str, float]
+        self, cache: _Correspondences, place: list[int], camera: pycolmap.Camera, timings: dict[str, float]
     ) -> _Attempt:
         cfg = self.config
-        t0 = time.perf_counter()
-        pairs: list[np.ndarray] = []
-        num_matches = 0
-        for image in place:
-            descriptors = self.features[self.model.image_names[image]].descriptors
-            point_of_keypoint = self._point_of_keypoint[image]
-            if cfg.match_triangulated_only:
-                candidates = np.flatnonzero(point_of_keypoint >= 0)
-                matches = match_mutual_nn(query.descriptors, descriptors[candidates], ratio=cfg.ratio)
-                matches[:, 1] = candidates[matches[:, 1]]
-            else:
-                matches = match_mutual_nn(query.descriptors, descriptors, ratio=cfg.ratio)
-            num_matches += len(matches)
-            point_ids = point_of_keypoint[matches[:, 1]]
-            has_point = point_ids >= 0
-            pairs.append(np.stack([matches[has_point, 0], point_ids[has_point]], axis=1))
+        query = cache.query
+        pairs = [cache.of(image) for image in place]
+        num_matches = sum(cache.num_matches[image] for image in place)
         correspondences = np.unique(np.concatenate(pairs), axis=0) if pairs else np.zeros((0, 2), np.int64)
-        timings["matching"] += time.perf_counter() - t0
         count = len(correspondences)
         if num_matches == 0:
             return _Attempt(REASON_NO_MATCHES, f"no query keypoint matched the {len(place)} place images")
@@ -324,6 +358,37 @@ class CoarseLocalizer:
             inlier_points3d=points3d[mask],
             num_inliers=num_inliers,
         )
+
+
+class _Correspondences:
+    """The query's 2D-3D correspondences with each mapping image, matched once (on first use) and kept."""
+
+    def __init__(self, localizer: CoarseLocalizer, query: Features, timings: dict[str, float]) -> None:
+        self.localizer, self.query, self.timings = localizer, query, timings
+        self._pairs: dict[int, np.ndarray] = {}
+        self.num_matches: dict[int, int] = {}
+
+    def of(self, image: int) -> np.ndarray:
+        """``[M, 2]`` int64 (query keypoint, 3D point id) pairs with mapping image ``image``."""
+        if image not in self._pairs:
+            t0 = time.perf_counter()
+            loc = self.localizer
+            descriptors = loc.features[loc.model.image_names[image]].descriptors
+            point_of_keypoint = loc._point_of_keypoint[image]
+            if loc.config.match_triangulated_only:
+                candidates = np.flatnonzero(point_of_keypoint >= 0)
+                matches = match_mutual_nn(
+                    self.query.descriptors, descriptors[candidates], ratio=loc.config.ratio
+                )
+                matches[:, 1] = candidates[matches[:, 1]]
+            else:
+                matches = match_mutual_nn(self.query.descriptors, descriptors, ratio=loc.config.ratio)
+            point_ids = point_of_keypoint[matches[:, 1]]
+            has_point = point_ids >= 0
+            self._pairs[image] = np.stack([matches[has_point, 0], point_ids[has_point]], axis=1)
+            self.num_matches[image] = len(matches)
+            self.timings["matching"] += time.perf_counter() - t0
+        return self._pairs[image]
 
 
 def _reprojects_within(

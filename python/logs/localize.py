@@ -97,6 +97,9 @@ class QueryResult:
                 "num_correspondences": c.num_correspondences,
                 "retrieved": c.retrieved,
                 "place": c.place,
+                "coarse_mode": c.mode,
+                "coarse_path": c.path,
+                "coarse_attempts": c.attempts,
             }
         if self.refinement is not None:
             r = self.refinement
@@ -185,7 +188,12 @@ class Localizer:
         out = dict(result)
         refined = np.asarray(out["cam_from_world"], dtype=np.float64)
         out["map_frame_cam_from_world"] = refined
-        if not self.config.align:
+        if not out["accepted"]:  # the refiner kept the PnP pose, which is in the given frame already
+            out["alignment"] = {
+                "applied": False,
+                "reason": "refinement rejected: the PnP pose is kept as it is",
+            }
+        elif not self.config.align:
             out["alignment"] = {"applied": False, "reason": "disabled (--no-align)"}
         elif self.anchors is None:
             out["alignment"] = {

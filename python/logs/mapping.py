@@ -68,6 +68,8 @@ class MapConfig:
     pseudo_views_per_pair: int = 4  # K interpolated views between consecutive mapping views (0 = off)
     checkpoint_every: int = 500
     depth_points: bool = False  # add back-projected sensor-depth points to the SfM initialisation
+    # Dense initialisation: also back-project every N-th pixel of the views' metric depth (0 = SfM points only)
+    init_stride: int = 0
     max_gaussians: int = 400_000  # density control stops growing the map here (memory and speed on a CPU)
     seed: int = 0
     train: dict = field(default_factory=dict)  # extra Trainer options (see logs._core.Trainer)
@@ -86,6 +88,7 @@ class MapConfig:
             ("pseudo_views_per_pair", self.pseudo_views_per_pair >= 0, ">= 0"),
             ("checkpoint_every", self.checkpoint_every >= 1, ">= 1"),
             ("max_gaussians", self.max_gaussians >= 1, ">= 1"),
+            ("init_stride", self.init_stride >= 0, ">= 0"),
         ]
         for name, ok, rule in rules:
             if not ok:
@@ -128,9 +131,16 @@ FORMAT_PRESETS: dict[str, MapConfig] = {
 }
 
 
-def initial_gaussians(model: SparseModel, sh_degree: int) -> _core.Gaussians:
-    """One Gaussian per SfM point (3DGS initialisation)."""
+def initial_gaussians(
+    model: SparseModel, sh_degree: int, extra: tuple[np.ndarray, np.ndarray] | None = None
+) -> _core.Gaussians:
+    """One Gaussian per SfM point (3DGS initialisation), plus the ``extra`` (points [M, 3], colours [M, 3]
+    uint8) of a dense initialisation."""
     points = model.points.astype(np.float64)
+    colors = model.colors.astype(np.float32)
+    if extra is not None:
+        points = np.concatenate([points, extra[0].astype(np.float64)])
+        colors = np.concatenate([colors, extra[1].astype(np.float32)])
     if len(points) < 4:
         raise InputError(f"SfM produced {len(points)} points; at least 4 are needed to initialise a map")
     dist, _ = cKDTree(points).query(points, k=4)
@@ -138,7 +148,7 @@ def initial_gaussians(model: SparseModel, sh_degree: int) -> _core.Gaussians:
     log_scale = 0.5 * np.log(np.maximum(mean_sq, 1e-14))
     n, k = len(points), (sh_degree + 1) ** 2
     sh = np.zeros((n, k, 3), np.float32)
-    sh[:, 0, :] = (model.colors.astype(np.float32) / 255.0 - 0.5) / SH_C0
+    sh[:, 0, :] = (colors / 255.0 - 0.5) / SH_C0
     quats = np.zeros((n, 4), np.float32)
     quats[:, 0] = 1.0
     raw_opacity = np.full(n, np.log(0.1 / 0.9), np.float32)
@@ -191,6 +201,33 @@ def _load_prior(folder: Path, frame: Frame, downscale: float, intrinsics: Intrin
                 )
             return np.where(np.isfinite(prior), prior, 0.0).astype(np.float32)
     raise FileNotFoundError(f"{folder}: no depth prior for {frame.name} (expected {stem}.npy or {stem}.png)")
+
+
+def depth_points(views: list[LoadedView], stride: int) -> tuple[np.ndarray, np.ndarray]:
+    """Points [M, 3] and colours [M, 3] uint8 back-projected from every ``stride``-th pixel (both axes) of the
+    views' metric depth (sensor, or confident multi-view stereo), one per voxel of half the median grid spacing
+    (so overlapping views do not stack points). Empty when no view has depth."""
+    points, colors, footprints = [], [], []
+    for view in views:
+        if view.depth is None:
+            continue
+        k = view.intrinsics
+        v, u = np.mgrid[stride // 2 : k.height : stride, stride // 2 : k.width : stride]
+        z = view.depth[v, u].astype(np.float64)
+        ok = z > 0
+        u, v, z = u[ok], v[ok], z[ok]
+        cam = np.stack([(u + 0.5 - k.cx) / k.fx * z, (v + 0.5 - k.cy) / k.fy * z, z], axis=1)
+        world_from_cam = np.linalg.inv(view.frame.cam_from_world)
+        points.append(cam @ world_from_cam[:3, :3].T + world_from_cam[:3, 3])
+        colors.append(np.clip(np.round(view.color[v, u] * 255.0), 0, 255).astype(np.uint8))
+        footprints.append(z * stride / k.fx)
+    if not points:
+        return np.zeros((0, 3)), np.zeros((0, 3), np.uint8)
+    xyz, rgb = np.concatenate(points), np.concatenate(colors)
+    voxel = 0.5 * float(np.median(np.concatenate(footprints)))  # under the grid spacing: one view never merges
+    _, first = np.unique(np.floor(xyz / voxel).astype(np.int64), axis=0, return_index=True)
+    keep = np.sort(first)  # the first view's point of each voxel, in view order: deterministic
+    return xyz[keep], rgb[keep]
 
 
 def warp_depth(
@@ -422,7 +459,8 @@ def build_map(
         start, gaussians = resumed
         print(f"resuming from iteration {start}")
     else:
-        start, gaussians = 0, initial_gaussians(model, config.sh_degree)
+        dense = depth_points(views, config.init_stride) if config.init_stride > 0 else None
+        start, gaussians = 0, initial_gaussians(model, config.sh_degree, dense)
     initial_psnr = mean_psnr(gaussians, views) if start == 0 else None
     timings["load"] = time.perf_counter() - t0
 
