@@ -224,7 +224,9 @@ def depth_points(views: list[LoadedView], stride: int) -> tuple[np.ndarray, np.n
     if not points:
         return np.zeros((0, 3)), np.zeros((0, 3), np.uint8)
     xyz, rgb = np.concatenate(points), np.concatenate(colors)
-    voxel = 0.5 * float(np.median(np.concatenate(footprints)))  # under the grid spacing: one view never merges
+    voxel = 0.5 * float(
+        np.median(np.concatenate(footprints))
+    )  # under the grid spacing: one view never merges
     _, first = np.unique(np.floor(xyz / voxel).astype(np.int64), axis=0, return_index=True)
     keep = np.sort(first)  # the first view's point of each voxel, in view order: deterministic
     return xyz[keep], rgb[keep]

@@ -26,7 +26,6 @@ Contract of `triangulate(frames, out_dir, config)`:
 from __future__ import annotations
 
 import os
-import shutil
 import tempfile
 import time
 from collections.abc import Mapping, Sequence
@@ -49,6 +48,7 @@ from .features import (
     read_grey,
     save_features,
 )
+from .fileio import OutputDir, in_directory_output
 from .mapdir import FEATURES, SPARSE
 
 
@@ -469,21 +469,16 @@ def _mean_colors(
 
 
 def _write_model_atomic(reconstruction: pycolmap.Reconstruction, path: Path) -> None:
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
+    """The model as a directory output (``sparse.partial`` renamed into place); an existing ``sparse/`` is
+    replaced only when logs wrote it (its marker, or it lies in a map logs is building)."""
+    output = OutputDir(path, "sparse-model", "model", recognise=in_directory_output)
+    work = output.open()
     try:
-        reconstruction.write_binary(str(tmp))
-        if path.exists():
-            old = path.with_name(f".{path.name}.old")
-            if old.exists():
-                shutil.rmtree(old)
-            path.rename(old)
-            tmp.rename(path)
-            shutil.rmtree(old)
-        else:
-            tmp.rename(path)
+        reconstruction.write_binary(str(work))
     except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
+        output.discard()
         raise
+    output.commit()
 
 
 def _check_config(config: SfmConfig) -> None:

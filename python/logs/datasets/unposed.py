@@ -9,12 +9,12 @@ are then in COLMAP's arbitrary scale and frame; images COLMAP could not register
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import pycolmap
 
 from ..errors import DatasetError
+from ..fileio import OutputDir
 from ._common import list_images
 from .base import Dataset
 from .colmap import load_colmap
@@ -33,9 +33,9 @@ def load_unposed(root: Path, *, cache_dir: Path | None = None, test_every: int |
     cache = Path(cache_dir) if cache_dir is not None else root / ".logs_cache" / "sfm"
     model_dir = cache / "sparse"
     if not (model_dir / "images.bin").is_file():
-        work = cache.with_name(cache.name + ".partial")
-        shutil.rmtree(work, ignore_errors=True)
-        work.mkdir(parents=True)
+        output = OutputDir(cache, "sfm-cache", "cache_dir")
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        work = output.open()
         database = work / "database.db"
         # One thread and a fixed seed: COLMAP's multi-threaded runs register different images from run to run.
         pycolmap.set_random_seed(0)
@@ -62,8 +62,7 @@ def load_unposed(root: Path, *, cache_dir: Path | None = None, test_every: int |
         best = max(reconstructions.values(), key=lambda r: r.num_reg_images())
         (work / "sparse").mkdir()
         best.write(work / "sparse")
-        shutil.rmtree(cache, ignore_errors=True)
-        work.rename(cache)
+        output.commit()
     dataset = load_colmap(
         cache, model_dir=model_dir, images_dir=root, cache_dir=cache / "undistorted", test_every=test_every
     )
