@@ -11,8 +11,8 @@ import numpy as np
 
 from logs import _core
 from logs.datasets import Intrinsics
+from logs.geometry import exp_se3, invert
 from logs.mapdir import MapInfo, MappingView
-from logs.poses import exp_se3, invert
 
 WIDTH, HEIGHT = 64, 48
 INTRINSICS = Intrinsics(60.0, 60.0, 32.0, 24.0, WIDTH, HEIGHT)

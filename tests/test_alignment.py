@@ -7,7 +7,7 @@ import pytest
 
 from logs.alignment import Anchors
 from logs.errors import InputError
-from logs.poses import exp_se3, invert
+from logs.geometry import exp_se3, invert
 
 
 def _look_at(centre: np.ndarray, target: np.ndarray) -> np.ndarray:

@@ -13,7 +13,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from logs import evaluate as ev
-from logs import poses
+from logs import geometry
 from logs.errors import InputError
 from logs.fileio import REGISTRY
 
@@ -21,12 +21,12 @@ from logs.fileio import REGISTRY
 def pose_with_center(rotmat: np.ndarray, center) -> np.ndarray:
     """cam_from_world with rotation R and camera centre c: t = -R c."""
     center = np.asarray(center, dtype=float)
-    return poses.make_pose(rotmat, -rotmat @ center)
+    return geometry.make_pose(rotmat, -rotmat @ center)
 
 
 def rot(axis, degrees: float) -> np.ndarray:
     axis = np.asarray(axis, dtype=float)
-    return poses.exp_so3(axis / np.linalg.norm(axis) * math.radians(degrees))
+    return geometry.exp_so3(axis / np.linalg.norm(axis) * math.radians(degrees))
 
 
 GT_R = Rotation.from_rotvec([0.3, -1.2, 0.7]).as_matrix()
@@ -66,7 +66,7 @@ def test_pose_errors_translation_is_camera_centre_distance_not_t_difference():
 
 @pytest.mark.parametrize("angle_rad", [1e-8, 1e-10, 3e-7])
 def test_rotation_error_near_zero(angle_rad):
-    est = pose_with_center(poses.exp_so3(np.array([0.6, 0.0, 0.8]) * angle_rad) @ GT_R, GT_C)
+    est = pose_with_center(geometry.exp_so3(np.array([0.6, 0.0, 0.8]) * angle_rad) @ GT_R, GT_C)
     r = ev.pose_errors(est, GT)[1]
     # arccos(clip((trace - 1) / 2)) would return 0 (or ~1e-6 deg noise) here.
     assert r == pytest.approx(math.degrees(angle_rad), rel=1e-6)
@@ -80,7 +80,7 @@ def test_rotation_error_near_180(degrees):
 
 
 def test_rotation_error_exactly_180_hand_matrix():
-    est = poses.make_pose(np.diag([1.0, -1.0, -1.0]), [0.0, 0.0, 0.0])
+    est = geometry.make_pose(np.diag([1.0, -1.0, -1.0]), [0.0, 0.0, 0.0])
     assert ev.pose_errors(est, np.eye(4)) == (0.0, 180.0)
 
 

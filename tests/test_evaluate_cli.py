@@ -13,7 +13,8 @@ import pytest
 from logs import cli, evaluate_cli
 from logs.errors import InputError
 from logs.evaluate import RECALL_THRESHOLDS
-from logs.poses import exp_so3, make_pose, write_poses
+from logs.geometry import exp_so3, make_pose
+from logs.poses import write_poses
 
 RECALL_KEYS = [key for key, _, _ in RECALL_THRESHOLDS]
 

@@ -20,7 +20,8 @@ from logs import _core
 from logs.datasets import load_dataset
 from logs.datasets.split import read_name_list
 from logs.errors import LogsError
-from logs.poses import read_poses, rotmat_to_quat, write_poses
+from logs.geometry import rotmat_to_quat
+from logs.poses import read_poses, write_poses
 
 settings.register_profile(
     "ci",
@@ -84,7 +85,7 @@ def test_pose_file_reader_returns_poses_or_a_logs_error(scratch, lines, junk):
     )
 )
 def test_pose_files_round_trip(scratch, quats):
-    from logs.poses import pose_from_qt
+    from logs.geometry import pose_from_qt
 
     poses = {}
     for i, q in enumerate(quats):

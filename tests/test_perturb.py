@@ -9,21 +9,21 @@ import pytest
 from scipy import stats
 from scipy.spatial.transform import Rotation
 
+from logs import geometry
 from logs import perturb as pt
-from logs import poses
 from logs.errors import InputError
 from logs.evaluate import pose_errors
 
 
 def motion_of(deltas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Translation vectors [n, 3] of exp_se3(delta) and rotation vectors [n, 3] of each tangent."""
-    translations = np.array([poses.exp_se3(d)[:3, 3] for d in deltas])
+    translations = np.array([geometry.exp_se3(d)[:3, 3] for d in deltas])
     return translations, deltas[:, 3:]
 
 
 def random_pose(seed: int) -> np.ndarray:
     rng = np.random.default_rng(seed)
-    return poses.make_pose(Rotation.random(random_state=seed).as_matrix(), rng.normal(size=3) * 2.0)
+    return geometry.make_pose(Rotation.random(random_state=seed).as_matrix(), rng.normal(size=3) * 2.0)
 
 
 def test_shape_dtype_and_empty():
@@ -89,7 +89,7 @@ def test_exact_errors_hand_case():
     # One sample with a fixed range: translation exactly 0.15, angle exactly 30 degrees.
     delta = pt.sample_perturbations(1, (0.15, 0.15), (30.0, 30.0), seed=0)[0]
     original = random_pose(99)
-    t_err, r_err = pose_errors(poses.perturb(original, delta), original)
+    t_err, r_err = pose_errors(geometry.perturb(original, delta), original)
     assert t_err == pytest.approx(0.15, abs=1e-14)
     assert r_err == pytest.approx(30.0, abs=1e-11)
     # rho itself is not 0.15 long: it is V(phi)^-1 applied to the translation.
@@ -99,9 +99,9 @@ def test_exact_errors_hand_case():
 def test_tangent_from_motion_inverts_exp():
     t = np.array([0.1, -0.2, 0.05])
     phi = np.array([0.3, 0.2, -0.4])
-    pose = poses.exp_se3(pt.tangent_from_motion(t, phi))
+    pose = geometry.exp_se3(pt.tangent_from_motion(t, phi))
     np.testing.assert_allclose(pose[:3, 3], t, atol=1e-15)
-    np.testing.assert_allclose(pose[:3, :3], poses.exp_so3(phi), atol=0)
+    np.testing.assert_allclose(pose[:3, :3], geometry.exp_so3(phi), atol=0)
 
 
 def test_translation_scale_converts_units_and_keeps_angles():
@@ -111,8 +111,8 @@ def test_translation_scale_converts_units_and_keeps_angles():
     np.testing.assert_allclose(scaled[:, :3], 0.25 * base[:, :3], rtol=1e-15)
     original = random_pose(1)
     for a, b in zip(base, scaled, strict=True):
-        ta, ra = pose_errors(poses.perturb(original, a), original)
-        tb, rb = pose_errors(poses.perturb(original, b), original)
+        ta, ra = pose_errors(geometry.perturb(original, a), original)
+        tb, rb = pose_errors(geometry.perturb(original, b), original)
         assert tb == pytest.approx(0.25 * ta, abs=1e-14)
         assert rb == pytest.approx(ra, abs=1e-10)
 

@@ -17,7 +17,7 @@ import pytest
 
 from logs import _core
 from logs.errors import InputError
-from logs.poses import camera_center, perturb, rotation_angle
+from logs.geometry import camera_center, perturb, rotation_angle
 
 TRUTH = perturb(np.eye(4), np.array([0.1, -0.05, 0.2, 0.05, 0.1, -0.03]))
 

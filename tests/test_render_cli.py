@@ -10,7 +10,8 @@ from synthetic_scene import HEIGHT, INTRINSICS, WIDTH, camera, make_room, write_
 from logs import _core, cli, render_cli
 from logs.datasets import load_depth
 from logs.errors import InputError
-from logs.poses import exp_se3, format_pose_line, write_poses
+from logs.geometry import exp_se3
+from logs.poses import format_pose_line, write_poses
 
 SIDE = exp_se3(np.array([0.1, 0.0, 0.05, 0.0, 0.15, 0.0]))
 

@@ -15,7 +15,8 @@ from synthetic_scene import HEIGHT, WIDTH, make_room, view_poses, write_map, wri
 from logs import cli, report
 from logs.datasets import load_dataset
 from logs.evaluate import EvalResult, QueryRecord
-from logs.poses import exp_se3, write_poses
+from logs.geometry import exp_se3
+from logs.poses import write_poses
 
 
 def png(path) -> Image.Image:

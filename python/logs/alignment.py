@@ -33,7 +33,7 @@ from scipy.spatial import cKDTree
 from logs import _core
 from logs.errors import InputError
 from logs.evaluate import pose_errors
-from logs.poses import camera_center, exp_se3, invert, log_se3
+from logs.geometry import camera_center, exp_se3, invert, log_se3
 
 
 def map_optimal_poses(

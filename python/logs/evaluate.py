@@ -32,7 +32,7 @@ import numpy as np
 
 from .errors import InputError
 from .fileio import write_text
-from .poses import camera_center, check_pose, rotation_angle
+from .geometry import camera_center, check_pose, rotation_angle
 
 # (key, translation threshold in metres, rotation threshold in degrees), the paper's recall thresholds.
 RECALL_THRESHOLDS: tuple[tuple[str, float, float], ...] = (

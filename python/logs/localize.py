@@ -48,8 +48,8 @@ from logs.datasets.split import read_name_list
 from logs.errors import InputError
 from logs.features import read_grey
 from logs.fileio import check_distinct, check_output_file, read_bytes, read_json, write_json
+from logs.geometry import camera_of
 from logs.mapdir import MAP_JSON, Map, MapInfo
-from logs.mapping import camera_of
 from logs.options import float_at_least, positive_int
 from logs.poses import write_poses
 

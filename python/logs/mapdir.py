@@ -42,7 +42,7 @@ from logs.fileio import (
     read_json,
     write_json,
 )
-from logs.poses import check_pose
+from logs.geometry import check_pose
 
 if TYPE_CHECKING:
     from logs import _core

@@ -42,12 +42,12 @@ from logs.datasets.images import load_color, load_depth, load_frame
 from logs.errors import InputError, Terminated
 from logs.evaluate import pose_errors
 from logs.fileio import directory_kind, is_inside, read_json, read_text, write_json
+from logs.geometry import SH_C0, camera_of, warp_depth
 from logs.mapdir import GAUSSIANS, KIND, Map, MapInfo, MappingView
 from logs.options import float_at_least, non_negative_float, non_negative_int, positive_float, positive_int
 from logs.retrieval import build_retrieval_index
 from logs.sfm import SfmConfig, SparseModel, triangulate
 
-SH_C0 = 0.28209479177387814
 CHECKPOINT = "checkpoint"
 CHECKPOINT_STATE = "state.json"
 DEPTH_SOURCES = ("sensor", "none")
@@ -155,11 +155,6 @@ def initial_gaussians(
     return _core.Gaussians(points, np.repeat(log_scale[:, None], 3, axis=1), quats, raw_opacity, sh)
 
 
-def camera_of(intrinsics: Intrinsics) -> _core.Camera:
-    i = intrinsics
-    return _core.Camera(i.fx, i.fy, i.cx, i.cy, i.width, i.height)
-
-
 @dataclass
 class LoadedView:
     frame: Frame
@@ -230,32 +225,6 @@ def depth_points(views: list[LoadedView], stride: int) -> tuple[np.ndarray, np.n
     _, first = np.unique(np.floor(xyz / voxel).astype(np.int64), axis=0, return_index=True)
     keep = np.sort(first)  # the first view's point of each voxel, in view order: deterministic
     return xyz[keep], rgb[keep]
-
-
-def warp_depth(
-    depth: np.ndarray,
-    src: Intrinsics,
-    src_from_world: np.ndarray,
-    dst: Intrinsics,
-    dst_from_world: np.ndarray,
-) -> np.ndarray:
-    """Forward-warp a depth map into another camera (z-buffered, 0 where nothing lands)."""
-    v, u = np.nonzero(depth > 0)
-    z = depth[v, u].astype(np.float64)
-    x = ((u + 0.5) - src.cx) / src.fx * z
-    y = ((v + 0.5) - src.cy) / src.fy * z
-    p_src = np.stack([x, y, z, np.ones_like(z)])
-    p_dst = dst_from_world @ np.linalg.inv(src_from_world) @ p_src
-    zd = p_dst[2]
-    front = zd > 1e-3
-    ud = np.floor(dst.fx * p_dst[0, front] / zd[front] + dst.cx).astype(np.int64)
-    vd = np.floor(dst.fy * p_dst[1, front] / zd[front] + dst.cy).astype(np.int64)
-    zd = zd[front]
-    inside = (ud >= 0) & (ud < dst.width) & (vd >= 0) & (vd < dst.height)
-    out = np.full(dst.height * dst.width, np.inf)
-    np.minimum.at(out, vd[inside] * dst.width + ud[inside], zd[inside])
-    out[~np.isfinite(out)] = 0.0
-    return out.reshape(dst.height, dst.width).astype(np.float32)
 
 
 def pseudo_targets(views: list[LoadedView], per_pair: int) -> list[dict]:

@@ -2,7 +2,7 @@
 
 Contract:
 - `sample_perturbations` returns ``[n, 6]`` float64 se(3) tangents ``delta = [rho; phi]`` (translation first),
-  to be applied as ``perturb(cam_from_world, delta) = exp_se3(delta) @ cam_from_world`` (logs.poses).
+  to be applied as ``perturb(cam_from_world, delta) = exp_se3(delta) @ cam_from_world`` (logs.geometry).
 - Each tangent has a rotation axis uniform on the sphere and an angle uniform in ``r_range_deg``, and a
   translation direction uniform on the sphere and a magnitude uniform in ``t_range``. The magnitude is that of
   the translation part of ``exp_se3(delta)`` (``rho = V(phi)^-1 * magnitude * direction``, V the SO(3) left
@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import InputError
-from .poses import perturb, so3_left_jacobian_inv
+from .geometry import perturb, so3_left_jacobian_inv
 
 
 @dataclass(frozen=True)
@@ -91,7 +91,7 @@ def sample_preset(preset: str, n: int, seed: int = 0, *, translation_scale: floa
 
 
 def apply_perturbation(cam_from_world: np.ndarray, delta: np.ndarray) -> np.ndarray:
-    """``exp_se3(delta) @ cam_from_world`` (the same as `logs.poses.perturb`)."""
+    """``exp_se3(delta) @ cam_from_world`` (the same as `logs.geometry.perturb`)."""
     return perturb(cam_from_world, delta)
 
 

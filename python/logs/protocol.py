@@ -19,8 +19,8 @@ from logs.datasets import load_dataset
 from logs.datasets.images import load_color
 from logs.errors import InputError
 from logs.evaluate import LLFF_SUCCESS_THRESHOLDS, EvalResult, evaluate, success_rate
+from logs.geometry import camera_of
 from logs.mapdir import Map
-from logs.mapping import camera_of
 from logs.perturb import apply_perturbation, sample_preset
 
 

@@ -44,9 +44,10 @@ from logs.fileio import (
     check_output_file,
     write_png,
 )
+from logs.geometry import check_pose, pose_from_qt
 from logs.mapdir import GAUSSIANS, MAP_JSON, Map, MapInfo
 from logs.options import float_at_least, fraction
-from logs.poses import check_pose, pose_from_qt, read_poses
+from logs.poses import read_poses
 
 OUTPUTS = ("color", "depth", "occupancy")
 DEFAULT_COLORMAP = "turbo"

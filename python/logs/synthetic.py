@@ -18,9 +18,8 @@ from logs import _core
 from logs.datasets.base import Intrinsics
 from logs.datasets.sevenscenes import DEPTH_INTRINSICS_FILE
 from logs.fileio import write_png, write_text
-from logs.mapping import camera_of
+from logs.geometry import SH_C0, camera_of
 
-SH_C0 = 0.28209479177387814
 DEMO_INTRINSICS = Intrinsics(fx=260.0, fy=260.0, cx=160.0, cy=120.0, width=320, height=240)
 
 

@@ -1,8 +1,5 @@
 """Small helpers shared by the dataset readers (private: not part of the public API).
 
-- `orthonormalize(R, where)`: nearest rotation (SVD) of an almost-rotation read from a file; a matrix that is
-  far from a rotation (or a reflection) raises DatasetError naming `where`.
-- `rigid_inverse(T)`: inverse of a 4x4 rigid transform (no general matrix inversion).
 - `image_size(path)`: (width, height) from the image header (Pillow, no pixel decoding).
 - `list_images(folder)`: image files of a folder (known suffixes), sorted by name.
 - `intrinsics_from_arg(value, width, height)`: an `Intrinsics` or a (fx, fy, cx, cy) sequence → `Intrinsics`.
@@ -14,40 +11,11 @@ from __future__ import annotations
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
-import numpy as np
 from PIL import Image, UnidentifiedImageError
 
 from ..errors import DatasetError, InputError
 from .base import Intrinsics
 from .images import IMAGE_SUFFIXES
-
-# How far (max abs entry of R^T R - I) a stored rotation may be from orthonormal before it is rejected.
-ORTHONORMAL_TOLERANCE = 0.05
-
-
-def orthonormalize(rotation: np.ndarray, where: str) -> np.ndarray:
-    """The rotation nearest to `rotation` [3, 3] in the Frobenius norm (U V^T of its SVD)."""
-    r = np.asarray(rotation, dtype=np.float64)
-    if r.shape != (3, 3) or not np.all(np.isfinite(r)):
-        raise DatasetError(f"{where}: rotation is not a finite 3x3 matrix: {r.tolist()}")
-    deviation = float(np.abs(r.T @ r - np.eye(3)).max())
-    if deviation > ORTHONORMAL_TOLERANCE:
-        raise DatasetError(f"{where}: rotation is not orthonormal (max |R^T R - I| = {deviation:.3g})")
-    u, _, vt = np.linalg.svd(r)
-    nearest = u @ vt
-    if np.linalg.det(nearest) < 0:
-        raise DatasetError(f"{where}: rotation is a reflection (determinant < 0)")
-    return nearest
-
-
-def rigid_inverse(transform: np.ndarray) -> np.ndarray:
-    """Inverse of a 4x4 rigid transform [R | t] → [R^T | -R^T t]."""
-    r = transform[:3, :3]
-    t = transform[:3, 3]
-    out = np.eye(4)
-    out[:3, :3] = r.T
-    out[:3, 3] = -r.T @ t
-    return out
 
 
 def image_size(path: Path) -> tuple[int, int]:

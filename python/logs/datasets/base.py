@@ -29,8 +29,9 @@ class Intrinsics:
 
     def scaled(self, factor: float) -> Intrinsics:
         """Intrinsics of the image resized by `factor` (0.5 = half size), pixel-centre consistent."""
-        width = max(1, round(self.width * factor))
-        height = max(1, round(self.height * factor))
+        from ..geometry import scaled_size
+
+        width, height = scaled_size(self.width, self.height, factor)
         sx, sy = width / self.width, height / self.height
         return Intrinsics(self.fx * sx, self.fy * sy, self.cx * sx, self.cy * sy, width, height)
 

@@ -29,24 +29,13 @@ import numpy as np
 
 from ..errors import DatasetError
 from ..fileio import read_text
-from ._common import check_unique, image_size, intrinsics_from_arg, orthonormalize
+from ..geometry import quat_to_rotmat, repair_rotation
+from ._common import check_unique, image_size, intrinsics_from_arg
 from .base import Dataset, Frame, Intrinsics
 from .colmap import camera_intrinsics, find_model_dir, read_reconstruction, resolve_undistortion
 from .images import strip_image_suffix
 
 HEADER_LINES = 3
-
-
-def rotation_from_quat_wxyz(q: Sequence[float]) -> np.ndarray:
-    """3x3 rotation of a unit quaternion (w, x, y, z) (normalised first)."""
-    w, x, y, z = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
 
 
 def cam_from_world_from_cambridge(
@@ -56,7 +45,7 @@ def cam_from_world_from_cambridge(
     q = np.asarray(quat_wxyz, dtype=np.float64)
     if not np.linalg.norm(q) > 1e-12:
         raise DatasetError(f"{where}: quaternion has zero norm")
-    r = orthonormalize(rotation_from_quat_wxyz(q), where)
+    r = repair_rotation(quat_to_rotmat(q), where)
     out = np.eye(4)
     out[:3, :3] = r
     out[:3, 3] = -r @ np.asarray(center, dtype=np.float64)

@@ -36,6 +36,7 @@ import simplejpeg
 
 from ..errors import DatasetError, InputError
 from ..fileio import read_bytes
+from ..geometry import register_depth, scaled_size
 from .base import Frame, Intrinsics
 
 # Suffixes (lower case) recognised as image files.
@@ -59,7 +60,7 @@ def strip_image_suffix(name: str) -> str:
 def _target_size(width: int, height: int, downscale: float) -> tuple[int, int]:
     if not downscale >= 1.0:
         raise InputError(f"downscale must be >= 1, got {downscale}")
-    return max(1, round(width / downscale)), max(1, round(height / downscale))
+    return scaled_size(width, height, 1.0 / downscale)
 
 
 _JPEG_MAGIC = b"\xff\xd8\xff"
@@ -180,29 +181,6 @@ def _check_depth_type(raw: np.ndarray, path: Path) -> np.ndarray:
         f"{path}: depth is {raw.dtype} ({8 * raw.dtype.itemsize}-bit); depth must be 16-bit integer "
         f"(value = depth * scale, e.g. millimetres) or float, refused"
     )
-
-
-def register_depth(
-    depth: np.ndarray, depth_intrinsics: Intrinsics, color_intrinsics: Intrinsics
-) -> np.ndarray:
-    """Depth seen by a pinhole depth camera resampled onto the colour camera's pixel grid.
-
-    The two cameras are taken to share optical centre and axes (only their intrinsics differ), so a point's z
-    is the same in both and each colour pixel's ray meets the depth image at exactly one place: a nearest
-    neighbour lookup there is exact, with no z-buffer needed. Colour pixels whose ray leaves the depth image get
-    0 (no depth). Pixel centres are at +0.5 in both intrinsics.
-    """
-    d, c = depth_intrinsics, color_intrinsics
-    if depth.shape != (d.height, d.width):
-        raise DatasetError(
-            f"depth is {depth.shape[1]}x{depth.shape[0]} but its intrinsics say {d.width}x{d.height}"
-        )
-    u = (np.arange(c.width, dtype=np.float64) + 0.5 - c.cx) / c.fx * d.fx + d.cx - 0.5
-    v = (np.arange(c.height, dtype=np.float64) + 0.5 - c.cy) / c.fy * d.fy + d.cy - 0.5
-    map_x = np.broadcast_to(u[None, :], (c.height, c.width)).astype(np.float32)
-    map_y = np.broadcast_to(v[:, None], (c.height, c.width)).astype(np.float32)
-    out = cv2.remap(depth, map_x, map_y, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
-    return np.ascontiguousarray(out, dtype=np.float32)
 
 
 def load_frame_depth(frame: Frame, downscale: float = 1.0) -> np.ndarray:

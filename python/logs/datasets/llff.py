@@ -24,7 +24,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DatasetError, InputError
-from ._common import check_unique, image_size, list_images, orthonormalize, rigid_inverse
+from ..geometry import invert, repair_rotation
+from ._common import check_unique, image_size, list_images
 from .base import Dataset, Frame, Intrinsics
 
 TEST_EVERY = 8  # LLFF/NeRF "llffhold"
@@ -35,9 +36,9 @@ def cam_from_world_from_llff(pose: np.ndarray, where: str = "pose") -> np.ndarra
     r = np.asarray(pose, dtype=np.float64)[:3, :3]
     c = np.asarray(pose, dtype=np.float64)[:3, 3]
     c2w = np.eye(4)
-    c2w[:3, :3] = orthonormalize(np.stack([r[:, 1], r[:, 0], -r[:, 2]], axis=1), where)
+    c2w[:3, :3] = repair_rotation(np.stack([r[:, 1], r[:, 0], -r[:, 2]], axis=1), where)
     c2w[:3, 3] = c
-    return rigid_inverse(c2w)
+    return invert(c2w)
 
 
 def load_llff(root: Path, *, downscale: int = 8) -> Dataset:

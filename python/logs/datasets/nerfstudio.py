@@ -35,7 +35,8 @@ import numpy as np
 
 from ..errors import DatasetError, InputError
 from ..fileio import read_json
-from ._common import check_unique, image_size, orthonormalize, rigid_inverse
+from ..geometry import invert, repair_rotation
+from ._common import check_unique, image_size
 from .base import Dataset, Frame, Intrinsics
 from .colmap import resolve_undistortion
 from .images import strip_image_suffix
@@ -50,8 +51,8 @@ def cam_from_world_from_nerf(c2w_opengl: np.ndarray, where: str = "transform_mat
     c2w = np.eye(4)
     c2w[:3, :4] = m[:3, :4]
     c2w = c2w @ _OPENGL_TO_OPENCV  # columns: x, -y, -z
-    c2w[:3, :3] = orthonormalize(c2w[:3, :3], where)
-    return rigid_inverse(c2w)
+    c2w[:3, :3] = repair_rotation(c2w[:3, :3], where)
+    return invert(c2w)
 
 
 def _read_json(path: Path) -> dict:

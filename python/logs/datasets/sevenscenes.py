@@ -37,7 +37,8 @@ import numpy as np
 
 from ..errors import DatasetError, InputError
 from ..fileio import read_text
-from ._common import check_unique, image_size, intrinsics_from_arg, orthonormalize, rigid_inverse
+from ..geometry import invert, repair_rotation
+from ._common import check_unique, image_size, intrinsics_from_arg
 from .base import Dataset, Frame, Intrinsics
 
 DEFAULT_COLOR_INTRINSICS = (525.0, 525.0, 320.0, 240.0)  # fx, fy, cx, cy of the colour camera
@@ -68,9 +69,9 @@ def read_pose_file(path: Path) -> np.ndarray:
 def cam_from_world_from_pose_file(world_from_cam: np.ndarray, where: str = "pose") -> np.ndarray:
     """7-Scenes camera-to-world 4x4 (OpenCV axes) → cam_from_world 4x4, rotation re-orthonormalised."""
     c2w = np.eye(4)
-    c2w[:3, :3] = orthonormalize(world_from_cam[:3, :3], where)
+    c2w[:3, :3] = repair_rotation(world_from_cam[:3, :3], where)
     c2w[:3, 3] = world_from_cam[:3, 3]
-    return rigid_inverse(c2w)
+    return invert(c2w)
 
 
 def _color_path(stem: Path) -> Path | None:
