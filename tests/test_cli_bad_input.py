@@ -2,8 +2,8 @@
 written, and no file of the user's touched (issue 10's cases, as a table), plus the behaviours that are not
 errors: interruption, resume, incremental results, file modes.
 
-The fixture copies five redkitchen frames into a temporary folder (the data is not copied into the
-repository) and builds one tiny map from them; every case damages its own copy of whatever it needs.
+The `world` fixture (conftest.py, `tiny_map`) is five redkitchen frames and a tiny map of them; every case
+damages its own copy of whatever it needs.
 """
 
 from __future__ import annotations
@@ -11,66 +11,25 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import shutil
 import signal
 import subprocess
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pytest
+from tiny_map import AVAILABLE, DATA, MISSING_REASON, World
 
 from logs import cli
 from logs.errors import InputError
 from logs.fileio import REGISTRY, read_text, write_text
-from logs.mapping import MapConfig, build_map, load_checkpoint, run_fingerprint, save_checkpoint
+from logs.mapping import MapConfig, load_checkpoint, run_fingerprint, save_checkpoint
 from logs.poses import write_poses
 
-DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "7scenes-redkitchen"
-pytestmark = pytest.mark.skipif(not DATA.is_dir(), reason=f"real test data missing: {DATA}")
-FRAMES = [0, 10, 20, 30, 40]  # flat 7-Scenes split: 0, 20, 40 map, 10 and 30 are queries
+pytestmark = pytest.mark.skipif(not AVAILABLE, reason=MISSING_REASON)
 NOT_UTF8 = b"frame-000000\n\xff\xfe bad bytes\n"
-
-
-def copy_dataset(dst: Path) -> Path:
-    dst.mkdir(parents=True)
-    shutil.copy(DATA / "camera-intrinsics.txt", dst)
-    for i in FRAMES:
-        for suffix in (".color.jpg", ".depth.png", ".pose.txt"):
-            shutil.copy(DATA / f"frame-{i:06d}{suffix}", dst)
-    return dst
-
-
-@dataclass
-class World:
-    root: Path
-    dataset: Path
-    map_dir: Path
-    poses: Path  # a pose file written by logs, for the queries
-
-    def copy(self, what: Path, name: str) -> Path:
-        dst = self.root / "copies" / name
-        if what.is_dir():
-            shutil.copytree(what, dst)
-        else:
-            dst.parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy(what, dst)
-        return dst
-
-
-@pytest.fixture(scope="module")
-def world(tmp_path_factory) -> World:
-    root = tmp_path_factory.mktemp("bad-input")
-    dataset = copy_dataset(root / "dataset")
-    config = MapConfig(iterations=30, downscale=8, pseudo_views_per_pair=0, checkpoint_every=10)
-    map_dir = root / "map"
-    build_map(dataset, "7scenes", map_dir, config, split={}, dataset_options={})
-    poses = root / "poses.txt"
-    write_poses(poses, {"frame-000010": np.eye(4), "frame-000030": np.eye(4)})
-    return World(root, dataset, map_dir, poses)
 
 
 def digest(path: Path) -> str:

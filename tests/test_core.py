@@ -58,8 +58,11 @@ def test_render_shapes_dtypes_and_value_ranges(camera, room):
     # Depth is Σ z·α·T: divided by the occupancy it is a depth inside the room (1 to 6 m from the camera).
     mean_depth = out.depth / np.maximum(out.occupancy, 1e-6)
     assert 0.9 < np.median(mean_depth) < 6.5
-    # Background enters with the final transmittance only.
-    np.testing.assert_allclose(out.color[..., 2] - out.color[..., 2], 0.0)
+    # The background enters with the final transmittance only: C(b) - C(0) = b (1 - O).
+    black = _core.render(room, camera, np.eye(4), background=(0.0, 0.0, 0.0))
+    transmittance = 1.0 - out.occupancy
+    np.testing.assert_allclose(out.color - black.color, transmittance[..., None] * [0.0, 0.0, 1.0], atol=2e-6)
+    assert transmittance.max() > 1e-3, "some background shows, so the check above is not trivially zero"
     assert out.num_intersections > len(room) // 2
 
 

@@ -202,6 +202,31 @@ def test_map_cli_rejects_a_negative_depth_weight_before_any_work(tmp_path, capsy
     assert not out.exists() and not (tmp_path / "map.partial").exists()
 
 
-def test_map_config_passes_the_depth_weight_to_the_trainer():
-    assert MapConfig().trainer_options()["lambda_depth"] == 0.5
-    assert MapConfig(lambda_depth=0.05).trainer_options()["lambda_depth"] == 0.05
+def test_the_depth_weight_pulls_the_map_onto_the_sensor_depth(small_map, tmp_path):
+    """The same map trained without the sensor-depth L1 renders depth further from the sensor's."""
+    out, info = small_map
+    config = MapConfig(iterations=250, downscale=8, pseudo_views_per_pair=2, lambda_depth=0.0)
+    no_depth = build_map(
+        REDKITCHEN, "7scenes", tmp_path / "m", config, split={"train_count": 6}, dataset_options={}
+    )
+    assert (
+        no_depth.training["options"]["lambda_depth"] == 0.0
+        and info.training["options"]["lambda_depth"] == 0.5
+    )
+
+    def depth_error(map_dir) -> float:
+        from logs.datasets.images import load_frame
+        from logs.geometry import camera_of
+        from logs.mapdir import Map
+
+        m = Map.load(map_dir)
+        by_name = load_dataset(REDKITCHEN, "7scenes").by_name()
+        errors = []
+        for view in m.info.mapping:
+            _, depth, intr = load_frame(by_name[view.name], 8)
+            r = _core.render(m.gaussians, camera_of(intr), view.pose())
+            ok = (depth > 0) & (r.occupancy > 0.5)
+            errors.append(np.abs(r.depth[ok] / r.occupancy[ok] - depth[ok]))
+        return float(np.median(np.concatenate(errors)))
+
+    assert depth_error(out) < 0.8 * depth_error(tmp_path / "m")
