@@ -156,7 +156,7 @@ def _(w, tmp):
 def _(w, tmp):
     return (
         _map(w, tmp / "m", "--depth", str(tmp / "priors")),
-        "--depth must be sensor, none or a folder",
+        "--depth must be sensor, none, mvs, sparse or a folder",
         [],
         [],
     )

@@ -21,6 +21,9 @@ Contract of `CoarseLocalizer.localize(image, intrinsics)`:
 4. **Fallbacks**: when no place gives a pose, the ranked (or retrieved) images are tried one by one, in rank
    order, and the first that gives a pose is taken. ``path`` says which attempt gave the pose
    (``"place 1"``, ``"place 2"``, ``"image 3"`` = the third-ranked image alone) and ``attempts`` lists every try.
+   A **second opinion** (``second_opinion``) is then solved from the ranked images without the winner's leading
+   image, so a pose that only one image supports can be told from one that several agree on
+   (`logs.confidence`).
 5. Inliers are the correspondences that lie in front of the camera and reproject within ``ransac_max_error``
    px under the refined pose (recounted after refinement, so every reported inlier satisfies this). A pose
    needs at least ``min_inliers`` inliers.
@@ -72,6 +75,9 @@ class CoarseConfig:
     top_k: int = 5  # retrieved (or best-ranked) mapping images (paper: 5-13)
     # Maps with at most this many images match the query against all of them (few-shot); larger ones retrieve.
     exhaustive_max_images: int = 30
+    second_opinion: bool = (
+        True  # also solve PnP without the winner's leading image (a check for `confidence`)
+    )
     min_covisible_points: int = 1  # shared 3D points that link two retrieved images into one place
     ratio: float = 0.8  # ratio test on descriptor angles
     match_triangulated_only: bool = False  # match only mapping keypoints with a 3D point (faster)
@@ -101,6 +107,9 @@ class CoarseResult:
     mode: str = "retrieval"  # "exhaustive" (small map: every image matched and ranked) or "retrieval"
     path: str | None = None  # which attempt gave the pose: "place K" or "image K" (rank K); None when failed
     attempts: list[dict] = field(default_factory=list)  # every try: images, reason (None = pose), inliers
+    # [4, 4] PnP pose from the ranked images without the winner's leading one (`CoarseConfig.second_opinion`),
+    # None when they give none: a check of the pose, not a result
+    second_opinion: np.ndarray | None = None
 
     @property
     def ok(self) -> bool:
@@ -234,6 +243,22 @@ class CoarseLocalizer:
                 if attempt.reason is None:
                     best, best_place, path = attempt, [image], f"image {k}"
                     break
+        second = None
+        if best is not None and cfg.second_opinion:
+            # A pose from the ranked images the winner did not lead with: the best-ranked one left out of
+            # the winning place (of several images), or the next ones after a single image.
+            others = [i for i in ranked if i != best_place[0]][: max(len(best_place) - 1, 1)]
+            if others:
+                attempt = self._try_place(cache, others, camera, timings)
+                second = attempt.pose
+                attempts.append(
+                    {
+                        "try": "second opinion",
+                        "images": [names[i] for i in others],
+                        "reason": attempt.reason,
+                        "inliers": attempt.num_inliers,
+                    }
+                )
         timings["total"] = time.perf_counter() - t_start
 
         common = {"retrieved": retrieved, "keypoints": query.keypoints, "timings": timings, "mode": mode}
@@ -264,6 +289,7 @@ class CoarseLocalizer:
             inlier_points3d=best.inlier_points3d,
             path=path,
             attempts=attempts,
+            second_opinion=second,
             **common,
         )
 

@@ -34,6 +34,7 @@ from tqdm import tqdm
 from logs import _core
 from logs.alignment import Anchors
 from logs.coarse import CoarseConfig, CoarseLocalizer, CoarseResult
+from logs.confidence import Evidence, gather_evidence, photometric_fit
 from logs.datasets import load_dataset, select_split
 from logs.datasets._common import image_size, list_images
 from logs.datasets.base import Frame, Intrinsics
@@ -78,6 +79,7 @@ class QueryResult:
     coarse: CoarseResult | None
     refinement: dict | None
     timings: dict[str, float]
+    evidence: Evidence | None = None
 
     def record(self) -> dict:
         c = self.coarse
@@ -101,6 +103,8 @@ class QueryResult:
                 "coarse_path": c.path,
                 "coarse_attempts": c.attempts,
             }
+        if self.evidence is not None:
+            rec["evidence"] = self.evidence.to_dict()
         if self.refinement is not None:
             r = self.refinement
             rec["refinement"] = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in r.items()}
@@ -155,20 +159,32 @@ class Localizer:
         if not coarse.ok:
             timings["total"] = time.perf_counter() - start
             return QueryResult(frame.name, "failed", coarse.reason, None, coarse, None, timings)
-        pose, refinement = coarse.cam_from_world, None
+        pose, refinement, fit = coarse.cam_from_world, None, (float("nan"), float("nan"))
+        map_frame_pose = pose
         if self.config.refine:
             t0 = time.perf_counter()
-            refinement = self.refine(frame, coarse)
+            color, intrinsics = load_color(frame, self.downscale)
+            refinement = self.refine(frame, coarse, query=(color, intrinsics))
             timings["refine"] = time.perf_counter() - t0
             pose = np.asarray(refinement["cam_from_world"], dtype=np.float64)
+            map_frame_pose = np.asarray(refinement["map_frame_cam_from_world"], dtype=np.float64)
+            t0 = time.perf_counter()
+            fit = photometric_fit(self.gaussians, camera_of(intrinsics), color, map_frame_pose)
+            timings["check"] = time.perf_counter() - t0
+        evidence = gather_evidence(
+            coarse, map_frame_pose, refinement, fit, frame.intrinsics.width, frame.intrinsics.height
+        )
         timings["total"] = time.perf_counter() - start
-        return QueryResult(frame.name, "ok", None, pose, coarse, refinement, timings)
+        return QueryResult(frame.name, "ok", None, pose, coarse, refinement, timings, evidence)
 
-    def refine(self, frame: Frame, coarse: CoarseResult) -> dict:
+    def refine(
+        self, frame: Frame, coarse: CoarseResult, query: tuple[np.ndarray, Intrinsics] | None = None
+    ) -> dict:
         """The core's refinement result from the coarse pose, with `cam_from_world` aligned to the mapping
         poses (`map_frame_cam_from_world`: the refined pose in the map's frame; `alignment`: what was
-        done)."""
-        color, intrinsics = load_color(frame, self.downscale)
+        done). ``query``: the frame's colour image at the refinement resolution and its intrinsics, when the
+        caller has loaded them already."""
+        color, intrinsics = query if query is not None else load_color(frame, self.downscale)
         depth = None
         if self.config.use_depth:
             if frame.depth_path is None:

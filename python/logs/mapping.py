@@ -39,18 +39,22 @@ from logs.alignment import map_optimal_poses
 from logs.datasets import load_dataset, select_split
 from logs.datasets.base import Frame, Intrinsics
 from logs.datasets.images import load_color, load_depth, load_frame
+from logs.depth_prior import MvsConfig, mvs_priors, sparse_priors, split_prior
 from logs.errors import InputError, Terminated
 from logs.evaluate import pose_errors
+from logs.features import load_features
 from logs.fileio import directory_kind, is_inside, read_json, read_text, write_json
 from logs.geometry import SH_C0, camera_of, warp_depth
-from logs.mapdir import GAUSSIANS, KIND, Map, MapInfo, MappingView
+from logs.mapdir import FEATURES, GAUSSIANS, KIND, Map, MapInfo, MappingView
 from logs.options import float_at_least, non_negative_float, non_negative_int, positive_float, positive_int
 from logs.retrieval import build_retrieval_index
 from logs.sfm import SfmConfig, SparseModel, triangulate
 
 CHECKPOINT = "checkpoint"
 CHECKPOINT_STATE = "state.json"
-DEPTH_SOURCES = ("sensor", "none")
+# Depth for training: the sensor's, none, multi-view stereo on the mapping views, the SfM points' depth, or
+# (anything else) a folder of priors.
+DEPTH_SOURCES = ("sensor", "none", "mvs", "sparse")
 
 
 @dataclass
@@ -59,7 +63,8 @@ class MapConfig:
 
     iterations: int = 3000
     downscale: float = 2.0
-    depth: str = "sensor"  # "sensor", "none" or a directory of depth priors
+    depth: str = "sensor"  # "sensor", "none", "mvs", "sparse" or a directory of depth priors
+    mvs_confidence: float = 0.5  # MVS depth at least this confident is metric (L1); all of it is a prior
     # Weight of the sensor-depth L1 (metres). METHOD's 0.05 leaves the few-shot geometry where SfM put it
     # (redkitchen, 10 views: 63 mm median depth error at the queries); 0.5 brings it to 18 mm, +0.5 dB
     # PSNR at the queries and 2.7 -> 2.3 cm median after Gauss-Newton refinement (scripts/bench_localize.py).
@@ -89,6 +94,7 @@ class MapConfig:
             ("checkpoint_every", self.checkpoint_every >= 1, ">= 1"),
             ("max_gaussians", self.max_gaussians >= 1, ">= 1"),
             ("init_stride", self.init_stride >= 0, ">= 0"),
+            ("mvs_confidence", 0.0 <= self.mvs_confidence <= 1.0, "in [0, 1]"),
         ]
         for name, ok, rule in rules:
             if not ok:
@@ -166,7 +172,7 @@ class LoadedView:
 
 def load_views(frames: list[Frame], config: MapConfig) -> list[LoadedView]:
     views = []
-    prior_dir = None if config.depth in ("sensor", "none") else Path(config.depth)
+    prior_dir = None if config.depth in DEPTH_SOURCES else Path(config.depth)
     if prior_dir is not None and not prior_dir.is_dir():
         raise FileNotFoundError(f"{prior_dir}: depth-prior directory not found")
     for frame in tqdm(frames, desc="load images", unit="img", leave=False):
@@ -225,6 +231,23 @@ def depth_points(views: list[LoadedView], stride: int) -> tuple[np.ndarray, np.n
     _, first = np.unique(np.floor(xyz / voxel).astype(np.int64), axis=0, return_index=True)
     keep = np.sort(first)  # the first view's point of each voxel, in view order: deterministic
     return xyz[keep], rgb[keep]
+
+
+def add_geometric_priors(views: list[LoadedView], model: SparseModel, config: MapConfig, work: Path) -> dict:
+    """With ``depth = "mvs"`` or ``"sparse"``, give each view its metric depth (for the L1 loss) and prior (for
+    the Pearson loss) from geometry (`logs.depth_prior`); returns what was done (for map.json)."""
+    if config.depth == "mvs":
+        priors = mvs_priors(views, model, MvsConfig(confidence=config.mvs_confidence))
+        for view, (depth, confidence) in zip(views, priors, strict=True):
+            view.depth, view.prior = split_prior(depth, confidence, config.mvs_confidence)
+    elif config.depth == "sparse":
+        keypoints = [f.keypoints for f in load_features(work / FEATURES).values()]
+        for view, depth in zip(views, sparse_priors(views, model, keypoints), strict=True):
+            view.depth = depth
+    else:
+        return {}
+    metric = [float(np.mean(v.depth > 0)) for v in views]
+    return {"source": config.depth, "metric_fraction_mean": float(np.mean(metric))}
 
 
 def pseudo_targets(views: list[LoadedView], per_pair: int) -> list[dict]:
@@ -424,6 +447,10 @@ def build_map(
     timings["sfm"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
+    prior_stats = add_geometric_priors(views, model, config, work)
+    timings["depth_prior"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
     (work / CHECKPOINT).mkdir(exist_ok=True)
     resumed = load_checkpoint(checkpoint, fingerprint, config.iterations) if resume else None
     if resumed is not None:
@@ -470,6 +497,7 @@ def build_map(
         training={
             "downscale": config.downscale,
             "depth": config.depth,
+            "depth_prior": prior_stats,
             "sh_degree": config.sh_degree,
             **train_stats,
         },
@@ -513,7 +541,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--downscale", type=float_at_least(1.0), help="train on images downscaled by this factor (>= 1)"
     )
-    parser.add_argument("--depth", help="sensor | none | DIR of depth priors (default: sensor)")
+    parser.add_argument(
+        "--depth",
+        help="sensor | none | mvs (multi-view stereo on the mapping views) | sparse (the SfM points' depth) | "
+        "DIR of depth priors (default: the format's preset: sensor for RGB-D formats, mvs for the others)",
+    )
     parser.add_argument(
         "--pseudo-views", type=non_negative_int, help="pseudo views between consecutive mapping views"
     )
@@ -550,7 +582,7 @@ def run(args: argparse.Namespace) -> int:
     )
     if config.depth not in DEPTH_SOURCES and not Path(config.depth).is_dir():
         raise InputError(
-            f"--depth must be sensor, none or a folder of depth priors; {config.depth!r} is none"
+            f"--depth must be sensor, none, mvs, sparse or a folder of depth priors; {config.depth!r} is none"
         )
     if args.train_list is not None:
         read_text(args.train_list, "train list")  # missing or unreadable: say so before any work
