@@ -25,6 +25,7 @@ pub mod grad;
 pub mod jacobian;
 pub mod loss;
 pub mod mask;
+pub mod mvs;
 pub mod optim;
 pub mod ply;
 pub mod refine;
