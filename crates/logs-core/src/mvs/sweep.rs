@@ -1,11 +1,13 @@
 //! The fast plane sweep of one reference view (the contract is in [`crate::mvs`]).
 //!
 //! Layout: the reference rows are cut into bands of [`BAND_ROWS`]; each band (in parallel, on its own) warps
-//! every source onto the band's rows (plus the window's margin) for one plane at a time, box-filters `W`,
-//! `W²` and `I·W` (separable sums, vertical then horizontal, over contiguous rows so they vectorise), turns
-//! them into one NCC per pixel with the reference window's precomputed sum and variance, folds the source's
-//! cost into a per-pixel best-`k` list (a min/max exchange network, branch-free), and keeps the band's cost
-//! curve `[P, band, W]` for the winner-take-all. Nothing is allocated inside the band loop.
+//! every source onto the band's rows (plus the window's margin) for one plane at a time (positions computed
+//! without branches so they vectorise, then the bilinear lookups), box-filters `W`, `W²`, `I·W` and the count
+//! of unseen samples (vertical sums sliding down the band, then horizontal sums of `window` taps over
+//! contiguous rows), turns them into one NCC per pixel with the reference window's precomputed sum and
+//! variance, folds the source's cost into a per-pixel best-`k` list (a min/max exchange network, branch-free),
+//! and keeps the band's cost curve `[P, band, W]` for the winner-take-all, which reads it in blocks of pixels
+//! made contiguous per pixel. Nothing is allocated inside the band loop.
 //!
 //! Grey images are centred on their mean first (NCC does not change) so the f32 window sums carry less
 //! cancellation.
@@ -18,7 +20,7 @@ use crate::camera::Camera;
 use crate::{input_error, Result};
 
 /// Reference rows per parallel work item (a fixed size, so results do not depend on the thread count).
-pub const BAND_ROWS: usize = 16;
+pub const BAND_ROWS: usize = 32;
 
 /// The inverse depths `ρ_k` of the planes, `k = 0` nearest: `1/depth_min − k·Δρ`, `Δρ` spacing them uniformly
 /// down to `1/depth_max`.
@@ -77,25 +79,108 @@ pub fn row_terms(h: &[f32; 9], v: f32) -> [f32; 3] {
     [h[1] * v + h[2], h[4] * v + h[5], h[7] * v + h[8]]
 }
 
-/// The source grey at the warp of reference pixel-centre column `u` (row given by `row`'s [`row_terms`]),
-/// bilinear, or NaN when the point is behind the source or outside the span of its pixel centres. Fast path
-/// and reference twin both sample through here, so they see the same values.
+/// Array coordinates (pixel centres at integers) of the warp of reference pixel-centre column `u` (row given
+/// by its [`row_terms`]), and whether the point is in front of the source and inside the span of its pixel
+/// centres (NaN and ±inf, from `z ≈ 0`, fail).
+#[inline(always)]
+fn position(h: &[f32; 9], row: &[f32; 3], u: f32, last_x: f32, last_y: f32) -> (f32, f32, bool) {
+    let z = h[6] * u + row[2];
+    let inv_z = 1.0 / z;
+    let x = (h[0] * u + row[0]) * inv_z - 0.5;
+    let y = (h[3] * u + row[1]) * inv_z - 0.5;
+    (x, y, (z > 0.0) & (x >= 0.0) & (y >= 0.0) & (x <= last_x) & (y <= last_y))
+}
+
+/// The top-left pixel of the bilinear cell of an in-range `(x, y)` as a flat index, and the fractions.
+/// The cell corner is found with `floor` and turned into an integer through the float's bits (exact for
+/// integers below 2²³; images are at most 16384 wide): a saturating `as` conversion would not vectorise.
+#[inline(always)]
+fn cell(x: f32, y: f32, width: usize, height: usize) -> (u32, f32, f32) {
+    const MAGIC: f32 = 8_388_608.0; // 2²³: adding it puts a small integer in the mantissa's low bits
+    let x0 = x.floor().min((width - 2) as f32);
+    let y0 = y.floor().min((height - 2) as f32);
+    let to_int = |v: f32| (v + MAGIC).to_bits() - MAGIC.to_bits();
+    (to_int(y0) * width as u32 + to_int(x0), x - x0, y - y0)
+}
+
+/// Bilinear interpolation of the cell `[a b; d e]` (top row `a b`) at fractions `(fx, fy)`.
+#[inline(always)]
+fn bilinear(a: f32, b: f32, d: f32, e: f32, fx: f32, fy: f32) -> f32 {
+    let top = a + fx * (b - a);
+    let bottom = d + fx * (e - d);
+    top + fy * (bottom - top)
+}
+
+/// The source grey at the warp of reference pixel-centre column `u`, bilinear, or NaN when the point is behind
+/// the source or outside the span of its pixel centres. The reference twin samples through here; the fast
+/// path's [`warp_row`] does the same arithmetic, so both see the same values.
 #[inline(always)]
 pub fn sample(h: &[f32; 9], row: &[f32; 3], u: f32, src: &[f32], width: usize, height: usize) -> f32 {
-    let z = h[6] * u + row[2];
-    // Array coordinates: pixel centres at integers.
-    let x = (h[0] * u + row[0]) / z - 0.5;
-    let y = (h[3] * u + row[1]) / z - 0.5;
-    // Written so that NaN and ±inf (z ≈ 0) fail the test.
-    if !(z > 0.0 && x >= 0.0 && y >= 0.0 && x <= (width - 1) as f32 && y <= (height - 1) as f32) {
+    let (x, y, ok) = position(h, row, u, (width - 1) as f32, (height - 1) as f32);
+    if !ok {
         return f32::NAN;
     }
-    let (x0, y0) = ((x as usize).min(width - 2), (y as usize).min(height - 2));
-    let (fx, fy) = (x - x0 as f32, y - y0 as f32);
-    let o = y0 * width + x0;
-    let top = src[o] + fx * (src[o + 1] - src[o]);
-    let bottom = src[o + width] + fx * (src[o + width + 1] - src[o + width]);
-    top + fy * (bottom - top)
+    let (o, fx, fy) = cell(x, y, width, height);
+    // The cell's four pixels: o ≤ (H−2)·W + W−2, so the slice is in range.
+    let s = &src[o as usize..o as usize + width + 2];
+    bilinear(s[0], s[1], s[width], s[width + 1], fx, fy)
+}
+
+/// Per-row buffers of [`warp_row`].
+struct RowWarp {
+    cell: Vec<u32>,
+    fx: Vec<f32>,
+    fy: Vec<f32>,
+}
+
+impl RowWarp {
+    fn new(width: usize) -> Self {
+        Self { cell: vec![0; width], fx: vec![0.0; width], fy: vec![0.0; width] }
+    }
+}
+
+/// [`sample`] for every column of a reference row, in two passes: the positions without branches (the
+/// compiler vectorises it), then the bilinear lookups. Unseen samples come out as value 0 with `unseen` 1
+/// (seen: the value of [`sample`], `unseen` 0).
+fn warp_row(
+    h: &[f32; 9],
+    row: &[f32; 3],
+    src: &[f32],
+    (width, height): (usize, usize),
+    buf: &mut RowWarp,
+    values: &mut [f32],
+    unseen: &mut [f32],
+) {
+    let (last_x, last_y) = ((width - 1) as f32, (height - 1) as f32);
+    let n = values.len();
+    let (cells, fxs, fys, unseen) = (&mut buf.cell[..n], &mut buf.fx[..n], &mut buf.fy[..n], &mut unseen[..n]);
+    for c in 0..n {
+        let (x, y, ok) = position(h, row, c as f32 + 0.5, last_x, last_y);
+        // Unseen samples read the cell at pixel 0 and are zeroed afterwards.
+        let (x, y) = if ok { (x, y) } else { (0.0, 0.0) };
+        let (o, fx, fy) = cell(x, y, width, height);
+        cells[c] = o;
+        fxs[c] = fx;
+        fys[c] = fy;
+        unseen[c] = if ok { 0.0 } else { 1.0 };
+    }
+    // A reference row warps onto a line, which meets the source rectangle in one segment: look the values up
+    // between the first and the last seen column only (the select keeps it right if rounding breaks that).
+    let Some(first) = unseen.iter().position(|&u| u == 0.0) else {
+        values.fill(0.0);
+        return;
+    };
+    let last = n - unseen.iter().rev().position(|&u| u == 0.0).expect("a seen column exists");
+    values[..first].fill(0.0);
+    values[last..].fill(0.0);
+    // `get(..).unwrap_or` rather than indexing: a conditional load the compiler turns into masked gathers
+    // (every index is in range, so the fallback is never taken).
+    let at = |i: usize| src.get(i).copied().unwrap_or(0.0);
+    for c in first..last {
+        let o = cells[c] as usize;
+        let value = bilinear(at(o), at(o + 1), at(o + width), at(o + width + 1), fxs[c], fys[c]);
+        values[c] = if unseen[c] == 0.0 { value } else { 0.0 };
+    }
 }
 
 /// `grey − mean(grey)`.
@@ -196,51 +281,60 @@ fn window_stats(grey: &[f32], width: usize, height: usize, radius: usize, min_te
 
 /// Per-band buffers, allocated once per band.
 struct Scratch {
-    /// `[band + 2r, W]` warped source grey, NaN where unseen.
+    /// `[band + 2r, W]` warped source grey (0 where unseen) and the unseen indicator (1 where unseen).
     warped: Vec<f32>,
-    /// `[W]` vertical window sums of `W`, `W²`, `I·W`.
-    v_w: Vec<f32>,
-    v_ww: Vec<f32>,
-    v_iw: Vec<f32>,
-    /// `[W]` full window sums (column `c` holds the window of pixel `c + r`).
-    s_w: Vec<f32>,
-    s_ww: Vec<f32>,
-    s_iw: Vec<f32>,
+    unseen: Vec<f32>,
+    row_warp: RowWarp,
+    /// `[W]` vertical window sums of `W`, `W²`, `I·W`, unseen.
+    vertical: [Vec<f32>; 4],
+    /// `[W]` full window sums (column `c` holds the window of pixel `c + r`), same order.
+    window: [Vec<f32>; 4],
     /// `[W]` one source's costs of the current row.
     row_cost: Vec<f32>,
     /// `[k, band, W]` the best `k` source costs so far, ascending.
     best: Vec<f32>,
-    /// `[P, band, W]` the aggregated cost curve.
+    /// `[P, plane_stride]` the aggregated cost curve of the band's pixels.
     cost: Vec<f32>,
+    plane_stride: usize,
+    /// `[WTA_BLOCK, P]` a block of pixels' cost curves, each contiguous.
+    curves: Vec<f32>,
 }
+
+/// Pixels whose cost curves the winner-take-all gathers at a time.
+const WTA_BLOCK: usize = 16;
 
 impl Scratch {
     fn new(ctx: &Context) -> Self {
         let w = ctx.width;
         let band = BAND_ROWS.min(ctx.height);
+        let rows = band + 2 * ctx.radius;
+        // Padding the planes apart keeps a pixel's curve from mapping onto one cache set (4 KiB aliasing).
+        let plane_stride = band * w + 16;
+        let row = || vec![0.0f32; w];
         Self {
-            warped: vec![0.0; (band + 2 * ctx.radius) * w],
-            v_w: vec![0.0; w],
-            v_ww: vec![0.0; w],
-            v_iw: vec![0.0; w],
-            s_w: vec![0.0; w],
-            s_ww: vec![0.0; w],
-            s_iw: vec![0.0; w],
-            row_cost: vec![0.0; w],
+            warped: vec![0.0; rows * w],
+            unseen: vec![0.0; rows * w],
+            row_warp: RowWarp::new(w),
+            vertical: [row(), row(), row(), row()],
+            window: [row(), row(), row(), row()],
+            row_cost: row(),
             best: vec![0.0; ctx.best_k * band * w],
-            cost: vec![0.0; ctx.num_planes * band * w],
+            cost: vec![0.0; ctx.num_planes * plane_stride],
+            plane_stride,
+            curves: vec![0.0; WTA_BLOCK * ctx.num_planes],
         }
     }
 }
 
-/// The aggregated costs of reference rows `row0 .. row0 + rows` into `scratch.cost` (`[P, rows, W]`, NaN for
-/// pixels without a reference window).
+/// The aggregated costs of reference rows `row0 .. row0 + rows` into `scratch.cost` (plane `k` of pixel `o` of
+/// the band at `k·plane_stride + o`; NaN for pixels without a reference window).
 fn band_costs(ctx: &Context, row0: usize, rows: usize, scratch: &mut Scratch) {
     let (w, h, r) = (ctx.width, ctx.height, ctx.radius);
     let win = 2 * r + 1;
     let inv_n = 1.0 / (win * win) as f32;
-    let plane_len = rows * w;
-    scratch.cost[..ctx.num_planes * plane_len].fill(f32::NAN);
+    let band_len = rows * w;
+    let stride = scratch.plane_stride;
+    scratch.cost.fill(f32::NAN);
     // Output rows whose window fits in the image, and the rows to warp for them.
     let (out_lo, out_hi) = (row0.max(r), (row0 + rows).min(h.saturating_sub(r)));
     if out_lo >= out_hi {
@@ -250,60 +344,78 @@ fn band_costs(ctx: &Context, row0: usize, rows: usize, scratch: &mut Scratch) {
     let inner = w - 2 * r;
     let k_best = ctx.best_k;
     let n_src = ctx.sources.len();
+    let Scratch { warped, unseen, row_warp, vertical, window, row_cost, best, cost, .. } = scratch;
     for plane in 0..ctx.num_planes {
-        scratch.best[..k_best * plane_len].fill(MAX_COST);
+        best[..k_best * band_len].fill(MAX_COST);
         for (s, (src, sw, sh)) in ctx.sources.iter().enumerate() {
             let hom = &ctx.homographies[plane * n_src + s];
             for (i, row) in (warp_lo..out_hi + r).enumerate() {
                 let terms = row_terms(hom, row as f32 + 0.5);
-                let dst = &mut scratch.warped[i * w..(i + 1) * w];
-                for (c, d) in dst.iter_mut().enumerate() {
-                    *d = sample(hom, &terms, c as f32 + 0.5, src, *sw, *sh);
-                }
+                let (values, flags) = (&mut warped[i * w..(i + 1) * w], &mut unseen[i * w..(i + 1) * w]);
+                warp_row(hom, &terms, src, (*sw, *sh), row_warp, values, flags);
             }
             for out in out_lo..out_hi {
-                let Scratch { warped, v_w, v_ww, v_iw, s_w, s_ww, s_iw, row_cost, best, .. } = &mut *scratch;
-                v_w.fill(0.0);
-                v_ww.fill(0.0);
-                v_iw.fill(0.0);
-                for j in 0..win {
-                    let wrow = &warped[(out - r + j - warp_lo) * w..][..w];
-                    let irow = &ctx.ref_grey[(out - r + j) * w..][..w];
+                let [v_w, v_ww, v_iw, v_u] = vertical;
+                if out == out_lo {
+                    // The first window of the band: summed directly.
+                    for v in [&mut *v_w, &mut *v_ww, &mut *v_iw, &mut *v_u] {
+                        v.fill(0.0);
+                    }
+                    for j in 0..win {
+                        let i = out - r + j - warp_lo;
+                        let (x, u) = (&warped[i * w..][..w], &unseen[i * w..][..w]);
+                        let g = &ctx.ref_grey[(out - r + j) * w..][..w];
+                        for c in 0..w {
+                            v_w[c] += x[c];
+                            v_ww[c] += x[c] * x[c];
+                            v_iw[c] += g[c] * x[c];
+                            v_u[c] += u[c];
+                        }
+                    }
+                } else {
+                    // Slide down one row: add the entering row, remove the leaving one.
+                    let (enter, leave) = (out + r - warp_lo, out - r - 1 - warp_lo);
+                    let (xa, ua) = (&warped[enter * w..][..w], &unseen[enter * w..][..w]);
+                    let (xl, ul) = (&warped[leave * w..][..w], &unseen[leave * w..][..w]);
+                    let ga = &ctx.ref_grey[(out + r) * w..][..w];
+                    let gl = &ctx.ref_grey[(out - r - 1) * w..][..w];
                     for c in 0..w {
-                        let x = wrow[c];
-                        v_w[c] += x;
-                        v_ww[c] += x * x;
-                        v_iw[c] += irow[c] * x;
+                        v_w[c] += xa[c] - xl[c];
+                        v_ww[c] += xa[c] * xa[c] - xl[c] * xl[c];
+                        v_iw[c] += ga[c] * xa[c] - gl[c] * xl[c];
+                        v_u[c] += ua[c] - ul[c];
                     }
                 }
-                s_w[..inner].fill(0.0);
-                s_ww[..inner].fill(0.0);
-                s_iw[..inner].fill(0.0);
-                for j in 0..win {
-                    for c in 0..inner {
-                        s_w[c] += v_w[c + j];
-                        s_ww[c] += v_ww[c + j];
-                        s_iw[c] += v_iw[c + j];
+                let [s_w, s_ww, s_iw, s_u] = window;
+                for (sum, v) in [(&mut *s_w, &*v_w), (&mut *s_ww, &*v_ww), (&mut *s_iw, &*v_iw), (&mut *s_u, &*v_u)] {
+                    let sum = &mut sum[..inner];
+                    sum.copy_from_slice(&v[..inner]);
+                    for j in 1..win {
+                        let v = &v[j..j + inner];
+                        for c in 0..inner {
+                            sum[c] += v[c];
+                        }
                     }
                 }
                 let ref_sum = &ctx.ref_sum[out * w + r..][..inner];
                 let ref_var = &ctx.ref_var[out * w + r..][..inner];
+                let costs = &mut row_cost[..inner];
                 for c in 0..inner {
                     let var_w = s_ww[c] - s_w[c] * s_w[c] * inv_n;
                     let cov = s_iw[c] - ref_sum[c] * s_w[c] * inv_n;
                     let ncc = cov / (ref_var[c] * var_w).sqrt();
-                    // NaN (an unseen sample, or no reference window) fails the comparison: no support.
-                    row_cost[c] =
-                        if var_w > ctx.min_var && ncc.is_finite() { 1.0 - ncc.clamp(-1.0, 1.0) } else { MAX_COST };
+                    // Any unseen sample, a flat warped patch or no reference window (NaN): no support.
+                    let ok = (s_u[c] == 0.0) & (var_w > ctx.min_var) & ncc.is_finite();
+                    costs[c] = if ok { 1.0 - ncc.clamp(-1.0, 1.0) } else { MAX_COST };
                 }
-                // Insert into the ascending best-k list: x sinks through it by min/max exchanges.
+                // Insert into the ascending best-k list: the cost sinks through it by min/max exchanges.
                 let o = (out - row0) * w + r;
                 for k in 0..k_best {
-                    let list = &mut best[k * plane_len + o..][..inner];
+                    let list = &mut best[k * band_len + o..][..inner];
                     for c in 0..inner {
-                        let (lo, hi) = (list[c].min(row_cost[c]), list[c].max(row_cost[c]));
+                        let (lo, hi) = (list[c].min(costs[c]), list[c].max(costs[c]));
                         list[c] = lo;
-                        row_cost[c] = hi;
+                        costs[c] = hi;
                     }
                 }
             }
@@ -311,11 +423,11 @@ fn band_costs(ctx: &Context, row0: usize, rows: usize, scratch: &mut Scratch) {
         let inv_k = 1.0 / k_best as f32;
         for out in out_lo..out_hi {
             let o = (out - row0) * w + r;
-            let dst = &mut scratch.cost[plane * plane_len + o..][..inner];
+            let dst = &mut cost[plane * stride + o..][..inner];
             let ref_var = &ctx.ref_var[out * w + r..][..inner];
-            dst.fill(0.0);
-            for k in 0..k_best {
-                let list = &scratch.best[k * plane_len + o..][..inner];
+            dst.copy_from_slice(&best[o..][..inner]);
+            for k in 1..k_best {
+                let list = &best[k * band_len + o..][..inner];
                 for c in 0..inner {
                     dst[c] += list[c];
                 }
@@ -327,23 +439,26 @@ fn band_costs(ctx: &Context, row0: usize, rows: usize, scratch: &mut Scratch) {
     }
 }
 
+fn bands(height: usize) -> impl Iterator<Item = (usize, usize)> {
+    (0..height.div_ceil(BAND_ROWS)).map(move |b| (b * BAND_ROWS, BAND_ROWS.min(height - b * BAND_ROWS)))
+}
+
 /// The aggregated cost volume `[P, H, W]` of the fast path (NaN where a pixel has no reference window): what
 /// [`sweep`] reduces, exposed for tests and diagnostics.
 pub fn cost_volume(reference: &PosedImage, sources: &[PosedImage], options: &SweepOptions) -> Result<Vec<f32>> {
     let ctx = Context::new(reference, sources, options)?;
     let (w, h, p) = (ctx.width, ctx.height, ctx.num_planes);
-    let bands: Vec<Vec<f32>> = (0..h.div_ceil(BAND_ROWS))
-        .into_par_iter()
-        .map(|b| {
+    let band_list: Vec<(usize, usize)> = bands(h).collect();
+    let computed: Vec<Vec<f32>> = band_list
+        .par_iter()
+        .map(|&(row0, rows)| {
             let mut scratch = Scratch::new(&ctx);
-            let (row0, rows) = (b * BAND_ROWS, BAND_ROWS.min(h - b * BAND_ROWS));
             band_costs(&ctx, row0, rows, &mut scratch);
-            scratch.cost[..p * rows * w].to_vec()
+            (0..p).flat_map(|k| scratch.cost[k * scratch.plane_stride..][..rows * w].to_vec()).collect()
         })
         .collect();
     let mut volume = vec![0.0f32; p * h * w];
-    for (b, band) in bands.iter().enumerate() {
-        let (row0, rows) = (b * BAND_ROWS, BAND_ROWS.min(h - b * BAND_ROWS));
+    for (&(row0, rows), band) in band_list.iter().zip(&computed) {
         for plane in 0..p {
             volume[(plane * h + row0) * w..][..rows * w].copy_from_slice(&band[plane * rows * w..][..rows * w]);
         }
@@ -351,36 +466,36 @@ pub fn cost_volume(reference: &PosedImage, sources: &[PosedImage], options: &Swe
     Ok(volume)
 }
 
-/// Winner-take-all over one pixel's cost curve (`curve[k]` at stride `stride`): `(plane + sub-plane offset,
-/// confidence)`, or `None` when the pixel gets no depth.
-fn winner(curve: &[f32], stride: usize, num_planes: usize, max_cost: f32) -> Option<(f64, f32)> {
-    let at = |k: usize| curve[k * stride];
-    if at(0).is_nan() {
+/// Winner-take-all over one pixel's cost curve `[P]`: `(plane + sub-plane offset, confidence)`, or `None` when
+/// the pixel gets no depth.
+fn winner(curve: &[f32], max_cost: f32) -> Option<(f64, f32)> {
+    let num_planes = curve.len();
+    if curve[0].is_nan() {
         return None;
     }
     let mut best = 0;
     for k in 1..num_planes {
-        if at(k) < at(best) {
+        if curve[k] < curve[best] {
             best = k;
         }
     }
-    let c1 = at(best);
+    let c1 = curve[best];
     if best == 0 || best == num_planes - 1 || c1 > max_cost {
         return None;
     }
     // Parabola through (−1, c₋), (0, c₁), (1, c₊): vertex at (c₋ − c₊) / (2(c₋ − 2c₁ + c₊)).
-    let (cm, cp) = (at(best - 1) as f64, at(best + 1) as f64);
+    let (cm, cp) = (curve[best - 1] as f64, curve[best + 1] as f64);
     let curvature = cm - 2.0 * c1 as f64 + cp;
     let offset = if curvature > 1e-12 { (0.5 * (cm - cp) / curvature).clamp(-0.5, 0.5) } else { 0.0 };
     // The winner's basin: planes reached while the cost does not decrease.
     let (mut lo, mut hi) = (best, best);
-    while lo > 0 && at(lo - 1) >= at(lo) {
+    while lo > 0 && curve[lo - 1] >= curve[lo] {
         lo -= 1;
     }
-    while hi + 1 < num_planes && at(hi + 1) >= at(hi) {
+    while hi + 1 < num_planes && curve[hi + 1] >= curve[hi] {
         hi += 1;
     }
-    let c2 = (0..lo).chain(hi + 1..num_planes).map(at).fold(MAX_COST, f32::min);
+    let c2 = curve[..lo].iter().chain(&curve[hi + 1..]).fold(MAX_COST, |m, &c| m.min(c));
     let matched = (1.0 - c1).clamp(0.0, 1.0);
     let uniqueness = if c2 > 0.0 { ((c2 - c1) / c2).clamp(0.0, 1.0) } else { 0.0 };
     Some((best as f64 + offset, matched * uniqueness))
@@ -399,10 +514,19 @@ pub fn sweep(reference: &PosedImage, sources: &[PosedImage], options: &SweepOpti
             let rows = depth.len() / w;
             let mut scratch = Scratch::new(&ctx);
             band_costs(&ctx, b * BAND_ROWS, rows, &mut scratch);
-            for o in 0..rows * w {
-                if let Some((k, conf)) = winner(&scratch.cost[o..], rows * w, p, max_cost) {
-                    depth[o] = (1.0 / (near - k * step)) as f32;
-                    confidence[o] = conf;
+            let stride = scratch.plane_stride;
+            for o0 in (0..rows * w).step_by(WTA_BLOCK) {
+                let n = WTA_BLOCK.min(rows * w - o0);
+                for k in 0..p {
+                    for (j, &c) in scratch.cost[k * stride + o0..][..n].iter().enumerate() {
+                        scratch.curves[j * p + k] = c;
+                    }
+                }
+                for j in 0..n {
+                    if let Some((k, conf)) = winner(&scratch.curves[j * p..][..p], max_cost) {
+                        depth[o0 + j] = (1.0 / (near - k * step)) as f32;
+                        confidence[o0 + j] = conf;
+                    }
                 }
             }
         },
@@ -459,17 +583,17 @@ mod tests {
         // A parabola sampled at integers with its vertex at 4.3, plus a second dip at plane 9.
         let mut curve: Vec<f32> = (0..12).map(|k| (0.1 + 0.05 * (k as f64 - 4.3).powi(2)) as f32).collect();
         curve[9] = 0.4;
-        let (k, conf) = winner(&curve, 1, 12, 1.0).unwrap();
+        let (k, conf) = winner(&curve, 1.0).unwrap();
         assert!((k - 4.3).abs() < 1e-5, "{k}");
         let c1 = curve[4];
         assert!((conf - (1.0 - c1) * (0.4 - c1) / 0.4).abs() < 1e-6, "{conf}");
         // A winner at either end, a cost above the limit, or no window: no depth.
         let falling: Vec<f32> = (0..5).map(|k| 1.0 - 0.1 * k as f32).collect();
-        assert!(winner(&falling, 1, 5, 2.0).is_none());
-        assert!(winner(&[0.9, 0.8, 0.9], 1, 3, 0.5).is_none());
-        assert!(winner(&[f32::NAN; 3], 1, 3, 2.0).is_none());
+        assert!(winner(&falling, 2.0).is_none());
+        assert!(winner(&[0.9, 0.8, 0.9], 0.5).is_none());
+        assert!(winner(&[f32::NAN; 3], 2.0).is_none());
         // A single basin: c₂ = MAX_COST.
-        let (_, conf) = winner(&[0.5, 0.2, 0.6], 1, 3, 1.0).unwrap();
+        let (_, conf) = winner(&[0.5, 0.2, 0.6], 1.0).unwrap();
         assert!((conf - 0.8 * 0.9).abs() < 1e-6, "{conf}");
     }
 }
