@@ -127,3 +127,71 @@ def pose_jacobian(
     cam_from_world: npt.ArrayLike,
     background: tuple[float, float, float] | None = None,
 ) -> dict[str, npt.NDArray[np.float32]]: ...
+
+# Multi-view-stereo depth prior (crates/logs-py/src/mvs.rs over logs_core::mvs). Images are [H,W] grey or
+# [H,W,3] colour float32 of their camera's size; poses are cam_from_world [4,4]; depth is float32 camera z in
+# the poses' units (0 = none), confidence float32 in [0,1] (0 where there is no depth). Options left at None
+# take the core's defaults: num_planes 96, window 7, best_k 2, min_texture 0.005, min_ncc 0.3;
+# max_relative_depth_error 0.02, max_reprojection_error 2.0 px, min_consistent_views 1, min_support 3,
+# support_relative_depth 0.05.
+from collections.abc import Sequence  # noqa: E402
+
+def mvs_depth(
+    ref_image: npt.ArrayLike,
+    ref_camera: Camera,
+    ref_cam_from_world: npt.ArrayLike,
+    src_images: Sequence[npt.ArrayLike],
+    src_cameras: Sequence[Camera],
+    src_poses: Sequence[npt.ArrayLike],
+    *,
+    depth_min: float,
+    depth_max: float,
+    num_planes: int | None = None,
+    window: int | None = None,
+    best_k: int | None = None,
+    min_texture: float | None = None,
+    min_ncc: float | None = None,
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
+    """(depth [H,W], confidence [H,W]) of the reference view by a plane sweep against the sources (no
+    consistency filter)."""
+    ...
+
+def mvs_depth_all(
+    images: Sequence[npt.ArrayLike],
+    cameras: Sequence[Camera],
+    poses: Sequence[npt.ArrayLike],
+    neighbours: Sequence[Sequence[int]],
+    *,
+    depth_min: float | Sequence[float],
+    depth_max: float | Sequence[float],
+    num_planes: int | None = None,
+    window: int | None = None,
+    best_k: int | None = None,
+    min_texture: float | None = None,
+    min_ncc: float | None = None,
+    max_relative_depth_error: float | None = None,
+    max_reprojection_error: float | None = None,
+    min_consistent_views: int | None = None,
+    min_support: int | None = None,
+    support_relative_depth: float | None = None,
+) -> list[tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]]:
+    """Every view swept against its neighbours (indices into the views), then filtered by consistency with
+    their maps; bounds once for all views or one per view. One (depth, confidence) per view."""
+    ...
+
+def mvs_filter(
+    depths: Sequence[npt.ArrayLike],
+    confidences: Sequence[npt.ArrayLike],
+    cameras: Sequence[Camera],
+    poses: Sequence[npt.ArrayLike],
+    neighbours: Sequence[Sequence[int]],
+    *,
+    max_relative_depth_error: float | None = None,
+    max_reprojection_error: float | None = None,
+    min_consistent_views: int | None = None,
+    min_support: int | None = None,
+    support_relative_depth: float | None = None,
+) -> list[tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]]:
+    """The consistency filter alone, on maps computed before (e.g. by mvs_depth). One (depth, confidence) per
+    view."""
+    ...

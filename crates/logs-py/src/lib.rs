@@ -6,6 +6,7 @@ use pyo3::prelude::*;
 mod arrays;
 mod error;
 mod gaussians;
+mod mvs;
 mod refine;
 mod render;
 mod train;
@@ -21,5 +22,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(gaussians::synthetic_room, m)?)?;
     train::register(m)?;
     refine::register(m)?;
+    mvs::register(m)?;
     Ok(())
 }
