@@ -154,6 +154,8 @@ fn warp_row(
     let (last_x, last_y) = ((width - 1) as f32, (height - 1) as f32);
     let n = values.len();
     let (cells, fxs, fys, unseen) = (&mut buf.cell[..n], &mut buf.fx[..n], &mut buf.fy[..n], &mut unseen[..n]);
+    // The first and one past the last seen column, found in the same (vectorised) pass.
+    let (mut first, mut end) = (n as u32, 0u32);
     for c in 0..n {
         let (x, y, ok) = position(h, row, c as f32 + 0.5, last_x, last_y);
         // Unseen samples read the cell at pixel 0 and are zeroed afterwards.
@@ -163,20 +165,22 @@ fn warp_row(
         fxs[c] = fx;
         fys[c] = fy;
         unseen[c] = if ok { 0.0 } else { 1.0 };
+        first = first.min(if ok { c as u32 } else { n as u32 });
+        end = end.max(if ok { c as u32 + 1 } else { 0 });
     }
+    let (first, end) = (first as usize, end as usize);
     // A reference row warps onto a line, which meets the source rectangle in one segment: look the values up
     // between the first and the last seen column only (the select keeps it right if rounding breaks that).
-    let Some(first) = unseen.iter().position(|&u| u == 0.0) else {
+    if first >= end {
         values.fill(0.0);
         return;
-    };
-    let last = n - unseen.iter().rev().position(|&u| u == 0.0).expect("a seen column exists");
+    }
     values[..first].fill(0.0);
-    values[last..].fill(0.0);
+    values[end..].fill(0.0);
     // `get(..).unwrap_or` rather than indexing: a conditional load the compiler turns into masked gathers
     // (every index is in range, so the fallback is never taken).
     let at = |i: usize| src.get(i).copied().unwrap_or(0.0);
-    for c in first..last {
+    for c in first..end {
         let o = cells[c] as usize;
         let value = bilinear(at(o), at(o + 1), at(o + width), at(o + width + 1), fxs[c], fys[c]);
         values[c] = if unseen[c] == 0.0 { value } else { 0.0 };
