@@ -351,6 +351,12 @@ fn mvs_bad_inputs_are_errors_not_panics() {
     let tiny_camera = Camera::new(5.0, 5.0, 2.0, 2.0, 4, 4).unwrap();
     let tiny = vec![0.5; 16];
     assert!(mvs::sweep(&img(0), &[PosedImage { camera: tiny_camera, grey: &tiny, ..img(1) }], &ok).is_err());
+    // A cost curve that would not fit in memory.
+    let wide_camera = Camera::new(5000.0, 5000.0, 8000.0, 4.0, 16000, 8).unwrap();
+    let wide = vec![0.5; 16000 * 8];
+    let huge = SweepOptions { num_planes: 4096, ..ok };
+    let wide_img = PosedImage { camera: wide_camera, grey: &wide, ..img(1) };
+    assert!(mvs::sweep(&wide_img, &[img(0)], &huge).is_err());
     // A source at the reference's own pose has no parallax: no depth, no panic.
     let same =
         mvs::sweep(&img(0), &[PosedImage { cam_from_world: poses[0], camera: cameras[0], grey: &greys[0] }], &ok);

@@ -21,6 +21,8 @@ use crate::{input_error, Result};
 
 /// Reference rows per parallel work item (a fixed size, so results do not depend on the thread count).
 pub const BAND_ROWS: usize = 32;
+/// The largest cost buffer of one band (one per thread at a time).
+const MAX_BAND_BYTES: usize = 1 << 30;
 
 /// The inverse depths `ρ_k` of the planes, `k = 0` nearest: `1/depth_min − k·Δρ`, `Δρ` spacing them uniformly
 /// down to `1/depth_max`.
@@ -228,6 +230,17 @@ impl Context {
             check_image(&format!("source image {s}"), src, options.window)?;
         }
         let (width, height) = (reference.camera.width as usize, reference.camera.height as usize);
+        // A band keeps its whole cost curve: refuse sizes whose buffer would not reasonably fit in memory.
+        let band_bytes = options.num_planes * (BAND_ROWS * width + 16) * std::mem::size_of::<f32>();
+        if band_bytes > MAX_BAND_BYTES {
+            return Err(input_error!(
+                "{} planes over a {width}-pixel-wide reference need {} MiB per band of {BAND_ROWS} rows (at most {} \
+                 MiB): use fewer planes or a smaller image",
+                options.num_planes,
+                band_bytes >> 20,
+                MAX_BAND_BYTES >> 20
+            ));
+        }
         let radius = options.window / 2;
         let ref_grey = centred(reference.grey);
         let (ref_sum, ref_var) = window_stats(&ref_grey, width, height, radius, options.min_texture);
