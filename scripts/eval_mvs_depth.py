@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 from pathlib import Path
 
@@ -101,9 +102,9 @@ def evaluate(map_name: str, args: argparse.Namespace) -> dict:
         "best_k": args.best_k,
         "min_ncc": args.min_ncc,
     }
-    swept, sweep_seconds = [], []
+    swept, sweep_seconds, sweep_cpu_seconds = [], [], []
     for v in range(len(frames)):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         depth, conf = _core.mvs_depth(
             images[v],
             cameras[v],
@@ -116,6 +117,7 @@ def evaluate(map_name: str, args: argparse.Namespace) -> dict:
             **options,
         )
         sweep_seconds.append(time.perf_counter() - start)
+        sweep_cpu_seconds.append(time.process_time() - start_cpu)
         swept.append((depth, conf))
     start = time.perf_counter()
     filtered = _core.mvs_filter(
@@ -154,6 +156,10 @@ def evaluate(map_name: str, args: argparse.Namespace) -> dict:
             "min_support": args.min_support,
         },
         "sweep_s_per_view_median": float(np.median(sweep_seconds)),
+        # CPU time of all threads: what the sweep costs when the machine is shared (wall time then depends
+        # on the load).
+        "sweep_cpu_s_per_view_median": float(np.median(sweep_cpu_seconds)),
+        "load_average_1min": os.getloadavg()[0],
         "filter_s_total": filter_seconds,
         "swept": error_table([d for d, _ in swept], [c for _, c in swept], sensors, [0.0]),
         "filtered": error_table([d for d, _ in filtered], [c for _, c in filtered], sensors, args.thresholds),
@@ -163,7 +169,9 @@ def evaluate(map_name: str, args: argparse.Namespace) -> dict:
 def print_result(result: dict) -> None:
     print(
         f"\nmap {result['map']}: {result['views']} views, {result['neighbours_per_view']:.1f} neighbours each, "
-        f"median baseline {result['baseline_median_m']:.2f} m, {result['threads']} threads; sweep {1e3 * result['sweep_s_per_view_median']:.0f} ms/view (median), "
+        f"median baseline {result['baseline_median_m']:.2f} m, {result['threads']} threads; sweep "
+        f"{1e3 * result['sweep_s_per_view_median']:.0f} ms/view wall, "
+        f"{1e3 * result['sweep_cpu_s_per_view_median']:.0f} ms CPU (medians; load {result['load_average_1min']:.1f}), "
         f"filter {1e3 * result['filter_s_total']:.0f} ms for all views"
     )
     header = "               conf>=  valid  valid/sensor  median_abs_cm  median_rel_%  <=5cm_%  <=10%_%"
