@@ -236,7 +236,8 @@ fn mvs_fast_cost_matches_the_reference_twin() {
             supported += (*b < 1.99) as usize;
             worst = worst.max((a - b).abs());
         }
-        assert!(worst < 2e-4, "seed {seed}: worst difference {worst}");
+        eprintln!("seed {seed}: {finite} costs compared, {supported} supported, worst difference {worst:.2e}");
+        assert!(worst < 1e-5, "seed {seed}: worst difference {worst}");
         // The comparison covers pixels and hypotheses the sources see, and the flat block has no window.
         assert!(supported > finite / 4, "seed {seed}: {supported} of {finite} supported");
         assert!(fast[8 * 41 + 8].is_nan(), "a pixel of the flat block has a window");
