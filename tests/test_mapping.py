@@ -19,7 +19,7 @@ from logs.evaluate import pose_errors
 from logs.features import read_grey
 from logs.localize import LocalizeConfig, Localizer
 from logs.mapdir import MapInfo
-from logs.mapping import LoadedView, MapConfig, build_map, depth_points, initial_gaussians, warp_depth
+from logs.mapping import LoadedView, MapConfig, build_map, grid_depth_points, initial_gaussians, warp_depth
 from logs.sfm import SparseModel
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
@@ -53,19 +53,19 @@ def test_warp_depth_into_the_same_camera_is_identity_and_moves_with_the_camera()
     assert np.allclose(warped[warped > 0], 1.5, atol=1e-5) and (warped > 0).mean() > 0.5
 
 
-def test_depth_points_back_project_the_depth_once_per_voxel():
+def test_grid_depth_points_back_project_the_depth_once_per_voxel():
     intr = Intrinsics(40.0, 40.0, 20.0, 15.0, 40, 30)
     frame = Frame("a", Path("a.png"), intr, np.eye(4))
     color = np.full((30, 40, 3), 0.5, np.float32)
     view = LoadedView(frame, intr, color, np.full((30, 40), 2.0, np.float32), None)
-    points, colors = depth_points([view], stride=4)
+    points, colors = grid_depth_points([view], stride=4)
     assert len(points) == 10 * 7 and colors.dtype == np.uint8 and (colors == 128).all()
     np.testing.assert_allclose(points[:, 2], 2.0)  # on the plane z = 2 in front of the camera
     assert np.abs(points[:, 0]).max() < 1.0 and np.abs(points[:, 1]).max() < 0.8  # inside the view
-    twice, _ = depth_points([view, view], stride=4)
+    twice, _ = grid_depth_points([view, view], stride=4)
     assert len(twice) == len(points), "a second view of the same surface adds no point"
     none = LoadedView(frame, intr, color, None, None)
-    assert depth_points([none], stride=4)[0].shape == (0, 3)
+    assert grid_depth_points([none], stride=4)[0].shape == (0, 3)
 
 
 @pytest.fixture(scope="module")
@@ -230,3 +230,17 @@ def test_the_depth_weight_pulls_the_map_onto_the_sensor_depth(small_map, tmp_pat
         return float(np.median(np.concatenate(errors)))
 
     assert depth_error(out) < 0.8 * depth_error(tmp_path / "m")
+
+
+def test_a_map_without_sensor_depth_gets_a_multi_view_stereo_prior(tmp_path):
+    """--depth mvs: the mapping views get metric depth where the sweep is confident (the L1 loss) and a prior
+    everywhere it found depth (Pearson), and the pseudo views run on it."""
+    if not REDKITCHEN.is_dir():
+        pytest.skip(f"real test data missing: {REDKITCHEN}")
+    config = MapConfig(iterations=40, downscale=8, depth="mvs", pseudo_views_per_pair=2, mvs_confidence=0.0)
+    info = build_map(
+        REDKITCHEN, "7scenes", tmp_path / "m", config, split={"train_count": 6}, dataset_options={}
+    )
+    prior = info.training["depth_prior"]
+    assert prior["source"] == "mvs" and 0.0 < prior["metric_fraction_mean"] < 1.0, prior
+    assert info.training["pseudo_views"] > 0 and info.timings["depth_prior"] > 0

@@ -48,10 +48,12 @@ from logs.geometry import SH_C0, camera_of, warp_depth
 from logs.mapdir import FEATURES, GAUSSIANS, KIND, Map, MapInfo, MappingView
 from logs.options import float_at_least, non_negative_float, non_negative_int, positive_float, positive_int
 from logs.retrieval import build_retrieval_index
-from logs.sfm import SfmConfig, SparseModel, triangulate
+from logs.sfm import SfmConfig, SparseModel, add_depth_points, triangulate
 
 CHECKPOINT = "checkpoint"
 CHECKPOINT_STATE = "state.json"
+# A pseudo view's warped depth must cover this fraction of it (multi-view stereo on few views covers little).
+MIN_PSEUDO_COVERAGE = 0.05
 # Depth for training: the sensor's, none, multi-view stereo on the mapping views, the SfM points' depth, or
 # (anything else) a folder of priors.
 DEPTH_SOURCES = ("sensor", "none", "mvs", "sparse")
@@ -72,9 +74,13 @@ class MapConfig:
     sh_degree: int = 3
     pseudo_views_per_pair: int = 4  # K interpolated views between consecutive mapping views (0 = off)
     checkpoint_every: int = 500
-    depth_points: bool = False  # add back-projected sensor-depth points to the SfM initialisation
+    depth_points: bool = False  # with sensor depth: every untriangulated keypoint gets a 3D point from it
     # Dense initialisation: also back-project every N-th pixel of the views' metric depth (0 = SfM points only)
     init_stride: int = 0
+    # After training, every mapping keypoint without a 3D point gets one at the depth the map renders there
+    # (where it is opaque): PnP then has 2D-3D correspondences where triangulation of few views found none.
+    # redkitchen, 10 views: 786 SfM points -> 18k; PnP on the validation queries 3.39 cm / 1.58° -> 2.40 / 0.95.
+    map_depth_points: bool = True
     max_gaussians: int = 400_000  # density control stops growing the map here (memory and speed on a CPU)
     seed: int = 0
     train: dict = field(default_factory=dict)  # extra Trainer options (see logs._core.Trainer)
@@ -204,7 +210,7 @@ def _load_prior(folder: Path, frame: Frame, downscale: float, intrinsics: Intrin
     raise FileNotFoundError(f"{folder}: no depth prior for {frame.name} (expected {stem}.npy or {stem}.png)")
 
 
-def depth_points(views: list[LoadedView], stride: int) -> tuple[np.ndarray, np.ndarray]:
+def grid_depth_points(views: list[LoadedView], stride: int) -> tuple[np.ndarray, np.ndarray]:
     """Points [M, 3] and colours [M, 3] uint8 back-projected from every ``stride``-th pixel (both axes) of the
     views' metric depth (sensor, or confident multi-view stereo), one per voxel of half the median grid spacing
     (so overlapping views do not stack points). Empty when no view has depth."""
@@ -233,6 +239,14 @@ def depth_points(views: list[LoadedView], stride: int) -> tuple[np.ndarray, np.n
     return xyz[keep], rgb[keep]
 
 
+def rendered_depth(gaussians: _core.Gaussians, view: LoadedView, min_occupancy: float = 0.95) -> np.ndarray:
+    """The map's expected depth ``D / O`` at a view's given pose, where it is opaque (``O >= min_occupancy``),
+    else 0: where the finished map has geometry."""
+    r = _core.render(gaussians, camera_of(view.intrinsics), view.frame.cam_from_world)
+    opaque = r.occupancy >= min_occupancy
+    return np.where(opaque, r.depth / np.maximum(r.occupancy, 1e-6), 0.0).astype(np.float32)
+
+
 def add_geometric_priors(views: list[LoadedView], model: SparseModel, config: MapConfig, work: Path) -> dict:
     """With ``depth = "mvs"`` or ``"sparse"``, give each view its metric depth (for the L1 loss) and prior (for
     the Pearson loss) from geometry (`logs.depth_prior`); returns what was done (for map.json)."""
@@ -252,19 +266,20 @@ def add_geometric_priors(views: list[LoadedView], model: SparseModel, config: Ma
 
 def pseudo_targets(views: list[LoadedView], per_pair: int) -> list[dict]:
     """Pseudo views along the shortest path through the mapping cameras, each with the depth of the nearer
-    real view (sensor depth or prior) warped into it; none when no view has depth."""
+    real view (its prior, else its sensor depth) warped into it, kept when it covers `MIN_PSEUDO_COVERAGE` of
+    the view; none when no view has depth."""
     if per_pair <= 0 or len(views) < 2 or all(v.depth is None and v.prior is None for v in views):
         return []
     poses = [v.frame.cam_from_world for v in views]
     targets = []
     for pose, src, dst, alpha in _core.make_pseudo_views(poses, per_pair):
         nearest = views[src] if alpha <= 0.5 else views[dst]
-        depth = nearest.depth if nearest.depth is not None else nearest.prior
+        depth = nearest.prior if nearest.prior is not None else nearest.depth  # the Pearson loss: all of it
         if depth is None:
             continue
         pose = np.asarray(pose)
         prior = warp_depth(depth, nearest.intrinsics, nearest.frame.cam_from_world, nearest.intrinsics, pose)
-        if np.count_nonzero(prior) > 0.2 * prior.size:
+        if np.count_nonzero(prior) > MIN_PSEUDO_COVERAGE * prior.size:
             targets.append(
                 {"camera": camera_of(nearest.intrinsics), "cam_from_world": pose, "depth_prior": prior}
             )
@@ -442,7 +457,8 @@ def build_map(
     timings["dataset"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    model = triangulate(mapping, work, SfmConfig(depth_points=config.depth_points))
+    sensor_points = config.depth_points and config.depth == "sensor"
+    model = triangulate(mapping, work, SfmConfig(depth_points=sensor_points))
     build_retrieval_index(work)
     timings["sfm"] = time.perf_counter() - t0
 
@@ -457,7 +473,7 @@ def build_map(
         start, gaussians = resumed
         print(f"resuming from iteration {start}")
     else:
-        dense = depth_points(views, config.init_stride) if config.init_stride > 0 else None
+        dense = grid_depth_points(views, config.init_stride) if config.init_stride > 0 else None
         start, gaussians = 0, initial_gaussians(model, config.sh_degree, dense)
     initial_psnr = mean_psnr(gaussians, views) if start == 0 else None
     timings["load"] = time.perf_counter() - t0
@@ -474,6 +490,12 @@ def build_map(
             gaussians, load_views(query_views, MapConfig(downscale=config.downscale, depth="none"))
         )
     timings["quality"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    map_points = 0
+    if config.map_depth_points:
+        map_points = add_depth_points(work, mapping, [rendered_depth(gaussians, v) for v in views])
+    timings["map_depth_points"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     given = [v.frame.cam_from_world for v in views]
@@ -506,6 +528,7 @@ def build_map(
         stats={
             "num_gaussians": len(gaussians),
             "num_sfm_points": model.num_points,
+            "num_map_depth_points": map_points,
             "num_mapping": len(mapping),
         },
     )

@@ -44,6 +44,7 @@ from .features import (
     SiftConfig,
     colmap_log_level,
     extract_sift,
+    load_features,
     match_mutual_nn,
     read_grey,
     save_features,
@@ -391,21 +392,28 @@ def _add_depth_points(
     frames: Sequence[Frame],
     feats: Sequence[Features],
     config: SfmConfig,
+    depths: Sequence[np.ndarray | None] | None = None,
 ) -> int:
-    """Add one single-observation point per untriangulated keypoint with valid depth; returns the count."""
+    """Add one single-observation point per untriangulated keypoint with valid depth; returns the count.
+    ``depths``: per frame a depth map on its image grid at any resolution (None: no depth), else each frame's
+    sensor depth."""
     added = 0
     for index, (frame, feat) in enumerate(zip(frames, feats, strict=True)):
-        if frame.depth_path is None or len(feat) == 0:
+        if depths is not None:
+            depth = depths[index]
+        else:
+            depth = load_frame_depth(frame) if frame.depth_path is not None else None
+        if depth is None or len(feat) == 0:
             continue
-        depth = load_frame_depth(frame)
         image = reconstruction.images[index + 1]
         taken = np.zeros(len(feat), dtype=bool)
         taken[np.asarray(image.get_observation_point2D_idxs(), dtype=np.int64)] = True
-        cols = np.clip(feat.keypoints[:, 0].astype(np.int64), 0, depth.shape[1] - 1)
-        rows = np.clip(feat.keypoints[:, 1].astype(np.int64), 0, depth.shape[0] - 1)
+        k = frame.intrinsics
+        sx, sy = depth.shape[1] / k.width, depth.shape[0] / k.height  # keypoints are full-resolution pixels
+        cols = np.clip((feat.keypoints[:, 0] * sx).astype(np.int64), 0, depth.shape[1] - 1)
+        rows = np.clip((feat.keypoints[:, 1] * sy).astype(np.int64), 0, depth.shape[0] - 1)
         z = depth[rows, cols]
         ok = ~taken & (z >= config.depth_min) & (z <= config.depth_max)
-        k = frame.intrinsics
         x_cam = np.stack(
             [
                 (feat.keypoints[ok, 0] - k.cx) / k.fx * z[ok],
@@ -420,6 +428,28 @@ def _add_depth_points(
             track = pycolmap.Track([pycolmap.TrackElement(index + 1, int(keypoint))])
             reconstruction.add_point3D(xyz, track)
             added += 1
+    return added
+
+
+def add_depth_points(
+    map_dir: str | os.PathLike[str],
+    frames: Sequence[Frame],
+    depths: Sequence[np.ndarray | None],
+    config: SfmConfig | None = None,
+) -> int:
+    """Give every mapping keypoint of the model in ``map_dir/sparse`` that has no 3D point one from
+    ``depths`` (per frame, see `_add_depth_points`), rewrite the model, return how many were added. Used with
+    the depth the finished map renders, so PnP has 2D-3D correspondences where triangulation found none."""
+    config = config or SfmConfig()
+    map_dir = Path(map_dir)
+    reconstruction = pycolmap.Reconstruction()
+    reconstruction.read_binary(str(map_dir / SPARSE))
+    names = [reconstruction.images[i].name for i in sorted(reconstruction.images)]
+    if names != [f.name for f in frames]:
+        raise InputError(f"{map_dir / SPARSE}: the model's images are not the frames given")
+    features = load_features(map_dir / FEATURES)
+    added = _add_depth_points(reconstruction, frames, [features[n] for n in names], config, depths)
+    _write_model_atomic(reconstruction, map_dir / SPARSE)
     return added
 
 
