@@ -121,3 +121,37 @@ def gather_evidence(
         accepted=accepted,
         sigma_t_m=sigma,
     )
+
+
+# ----------------------------------------------------------------------------------------------------------
+# The model
+# ----------------------------------------------------------------------------------------------------------
+
+FEATURE_NAMES = (
+    "log_inliers",
+    "inlier_ratio",
+    "spread",
+    "log_refine_shift_cm",
+    "log_second_shift_cm",
+    "gradient_ncc",
+    "coverage",
+)
+_SHIFT_CAP_CM = 100.0  # shifts (and a missing second opinion) count as at most this far
+
+
+def _log_cm(metres: float) -> float:
+    cm = 100.0 * metres if math.isfinite(metres) else _SHIFT_CAP_CM
+    return math.log10(1.0 + min(cm, _SHIFT_CAP_CM))
+
+
+def features(e: Evidence) -> list[float]:
+    """The model's inputs, in `FEATURE_NAMES` order (missing values neutral: NCC 0, coverage 0)."""
+    return [
+        math.log(max(e.inliers, 1)),
+        e.inlier_ratio,
+        e.spread,
+        _log_cm(e.refine_shift_m),
+        _log_cm(e.second_shift_m),
+        e.gradient_ncc if math.isfinite(e.gradient_ncc) else 0.0,
+        e.coverage if math.isfinite(e.coverage) else 0.0,
+    ]

@@ -122,10 +122,10 @@ class Localizer:
             raise InputError(f"unknown refiner {self.config.refiner!r}; choose one of {', '.join(REFINERS)}")
         if self.config.downscale is not None and not self.config.downscale >= 1.0:
             raise InputError(f"the refinement downscale must be >= 1, got {self.config.downscale}")
-        self.map.require("sparse", "features", "retrieval", *(("gaussians",) if self.config.refine else ()))
+        self.map.require("sparse", "features", "retrieval", "gaussians")
         self.info: MapInfo = self.map.info
         self.coarse = CoarseLocalizer.from_map(self.map, self.config.coarse)
-        self.gaussians = self.map.gaussians if self.config.refine else None
+        self.gaussians = self.map.gaussians  # refinement, and the photometric check of every pose
         self.downscale = float(
             self.info.downscale if self.config.downscale is None else self.config.downscale
         )
@@ -159,18 +159,18 @@ class Localizer:
         if not coarse.ok:
             timings["total"] = time.perf_counter() - start
             return QueryResult(frame.name, "failed", coarse.reason, None, coarse, None, timings)
-        pose, refinement, fit = coarse.cam_from_world, None, (float("nan"), float("nan"))
+        pose, refinement = coarse.cam_from_world, None
         map_frame_pose = pose
+        color, intrinsics = load_color(frame, self.downscale)
         if self.config.refine:
             t0 = time.perf_counter()
-            color, intrinsics = load_color(frame, self.downscale)
             refinement = self.refine(frame, coarse, query=(color, intrinsics))
             timings["refine"] = time.perf_counter() - t0
             pose = np.asarray(refinement["cam_from_world"], dtype=np.float64)
             map_frame_pose = np.asarray(refinement["map_frame_cam_from_world"], dtype=np.float64)
-            t0 = time.perf_counter()
-            fit = photometric_fit(self.gaussians, camera_of(intrinsics), color, map_frame_pose)
-            timings["check"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        fit = photometric_fit(self.gaussians, camera_of(intrinsics), color, map_frame_pose)
+        timings["check"] = time.perf_counter() - t0
         evidence = gather_evidence(
             coarse, map_frame_pose, refinement, fit, frame.intrinsics.width, frame.intrinsics.height
         )
