@@ -33,7 +33,8 @@ Contract:
   ``diag_status`` and ``time_<stage>`` columns with diagnostics. All files are written atomically, and only
   after everything was read and evaluated, so an error leaves no output file. ``--report DIR`` writes
   `logs.report.write_report` (plots, overlays when ``--map`` is given, ``index.html``) plus ``metrics.json``
-  and ``queries.csv`` in DIR.
+  and ``queries.csv`` in DIR, and with ``--map`` a ``view.json`` naming the inputs (`logs.view.view_spec`)
+  that ``logs view DIR`` reopens the 3D view from.
 """
 
 from __future__ import annotations
@@ -673,6 +674,7 @@ def _write_report(
     map_info: MapInfo | None,
 ) -> None:
     from logs import report
+    from logs.view import view_spec
 
     gaussians = None
     sources: dict[str, report.OverlaySource] = {}
@@ -706,7 +708,7 @@ def _write_report(
         overlay_method=evaluation.main,
         translation_unit=evaluation.translation_unit,
         success=evaluation.success,
-        attachments={"metrics.json": summary_json, "queries.csv": csv_text},
+        attachments={"metrics.json": summary_json, "queries.csv": csv_text, **view_spec(args)},
         notes=notes,
         title=f"logs eval: {args.poses.name} vs {gt.source}",
     )
