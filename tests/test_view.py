@@ -191,6 +191,24 @@ def test_splats_are_the_gaussians_in_viewer_form(world):
         view_scene.splats_from_gaussians(room, max_splats=0)
 
 
+def test_splats_no_mapping_camera_sees_are_left_out(world):
+    view = (np.eye(4), INTRINSICS)  # looks along +z; 60 px focal length, 64 x 48 image
+    points = np.array([[0.0, 0.0, 2.0], [0.0, 0.0, -2.0], [5.0, 0.0, 2.0], [0.5, 0.3, 2.0]])
+    assert view_scene.seen_by(points, [view]).tolist() == [True, False, False, True]
+    m = Map.load(world["map"])
+    keep = view_scene.seen_by(
+        np.asarray(world["room"].means), [(v.pose(), v.intrinsics) for v in m.info.mapping]
+    )
+    assert 0 < keep.sum() < len(keep)
+    scene = build_scene(m, dataset_images=False, max_splats=None)
+    assert scene.splats.count == keep.sum() and scene.splats.unseen == len(keep) - keep.sum()
+    assert not scene.splats.subsampled
+    np.testing.assert_array_equal(scene.splats.centers, np.asarray(world["room"].means)[keep])
+    assert f"{scene.splats.unseen:,} that no mapping camera sees left out" in scene.summary_markdown()
+    everything = build_scene(m, dataset_images=False, max_splats=None, only_seen=False)
+    assert everything.splats.count == everything.splats.total == len(keep)
+
+
 def test_frustum_pose_is_camera_to_world():
     cam_from_world = exp_se3(np.array([0.3, -0.2, 0.5, 0.4, -0.3, 0.2]))
     f = view_scene.Frustum("q", "query", cam_from_world, INTRINSICS, (0, 0, 0), "q")

@@ -56,8 +56,8 @@ MAX_SPLATS = 300_000  # Gaussians shown at most; larger maps are shown through a
 SUBSET_SEED = 0
 # (translation in the map's units, rotation in degrees): a query's colour is the first bin holding both errors
 DEFAULT_ERROR_BINS: tuple[tuple[float, float], ...] = ((0.01, 1.0), (0.02, 2.0), (0.05, 5.0))
-BIN_COLORS: tuple[tuple[int, int, int], ...] = ((0, 160, 70), (150, 190, 0), (240, 150, 0))
-WORSE_COLOR = (215, 30, 40)
+BIN_COLORS: tuple[tuple[int, int, int], ...] = ((0, 150, 60), (130, 175, 0), (245, 125, 0))
+WORSE_COLOR = (200, 0, 30)
 NO_GT_COLOR = (30, 100, 230)  # a query without ground truth (or every query when none is given)
 PNP_COLOR = (160, 60, 200)
 MAPPING_COLOR = (120, 120, 120)
@@ -77,6 +77,7 @@ class Splats:
     rgbs: np.ndarray  # [M, 3] in [0, 1]
     opacities: np.ndarray  # [M, 1] in [0, 1]
     total: int  # Gaussians in the map
+    unseen: int = 0  # Gaussians left out because no mapping camera sees their centre
 
     @property
     def count(self) -> int:
@@ -84,7 +85,8 @@ class Splats:
 
     @property
     def subsampled(self) -> bool:
-        return self.count < self.total
+        """Fewer are shown than the mapping cameras see: a random subset (``max_splats``)."""
+        return self.count < self.total - self.unseen
 
 
 @dataclass(frozen=True)
@@ -191,11 +193,12 @@ class Scene:
 
     def summary_markdown(self) -> str:
         s = self.splats
-        splats = f"{s.count:,} splats" + (
-            f" of {s.total:,} (a random subset: maps above {s.count:,} are subsampled)"
-            if s.subsampled
-            else ""
-        )
+        splats = f"{s.count:,} splats"
+        if s.count < s.total:
+            why = [f"{s.unseen:,} that no mapping camera sees left out"] if s.unseen else []
+            if s.subsampled:
+                why.append(f"a random subset: at most {s.count:,} are shown")
+            splats += f" of {s.total:,} ({'; '.join(why)})"
         lines = [f"**{self.title}**: {splats}; {len(self.mapping)} mapping views"]
         placed = len(self.query_frustums)
         if self.queries:
@@ -233,16 +236,38 @@ def quats_to_rotmats(quats: np.ndarray) -> np.ndarray:
     )
 
 
-def splats_from_gaussians(gaussians: object, max_splats: int | None = MAX_SPLATS) -> Splats:
-    """`Splats` of a ``_core.Gaussians`` (or anything with its array attributes); see the module docstring."""
+def seen_by(
+    points: np.ndarray, views: Sequence[tuple[np.ndarray, Intrinsics]], near: float = 0.0
+) -> np.ndarray:
+    """bool [N]: the point projects inside the image of at least one of the (cam_from_world, intrinsics)
+    views, in front of it (camera z > ``near``)."""
+    x = np.asarray(points, dtype=np.float64)
+    seen = np.zeros(len(x), dtype=bool)
+    for cam_from_world, intr in views:
+        pose = np.asarray(cam_from_world, dtype=np.float64)
+        cam = x @ pose[:3, :3].T + pose[:3, 3]
+        z = cam[:, 2]
+        front = z > near
+        safe = np.where(front, z, 1.0)
+        u = intr.fx * cam[:, 0] / safe + intr.cx
+        v = intr.fy * cam[:, 1] / safe + intr.cy
+        seen |= front & (u >= 0.0) & (u <= intr.width) & (v >= 0.0) & (v <= intr.height)
+    return seen
+
+
+def splats_from_gaussians(
+    gaussians: object, max_splats: int | None = MAX_SPLATS, keep: np.ndarray | None = None
+) -> Splats:
+    """`Splats` of a ``_core.Gaussians`` (or anything with its array attributes); see the module docstring.
+    ``keep`` (bool [N]) restricts them to some Gaussians before the subset is drawn."""
     means = np.asarray(gaussians.means, dtype=np.float32)
     total = int(means.shape[0])
     if max_splats is not None and max_splats < 1:
         raise InputError(f"max_splats must be at least 1, got {max_splats}")
-    index = slice(None)
-    if max_splats is not None and total > max_splats:
+    index = np.arange(total) if keep is None else np.flatnonzero(keep)
+    if max_splats is not None and len(index) > max_splats:
         rng = np.random.default_rng(SUBSET_SEED)
-        index = np.sort(rng.choice(total, size=max_splats, replace=False))
+        index = np.sort(rng.choice(index, size=max_splats, replace=False))
     rot = quats_to_rotmats(np.asarray(gaussians.quats)[index])
     scales = np.exp(np.asarray(gaussians.log_scales, dtype=np.float64)[index])
     covariances = np.einsum("nij,nj,nkj->nik", rot, scales**2, rot)
@@ -254,6 +279,7 @@ def splats_from_gaussians(gaussians: object, max_splats: int | None = MAX_SPLATS
         rgbs=np.clip(0.5 + SH_C0 * dc, 0.0, 1.0).astype(np.float32),
         opacities=(1.0 / (1.0 + np.exp(-raw))).astype(np.float32)[:, None],
         total=total,
+        unseen=0 if keep is None else total - int(np.count_nonzero(keep)),
     )
 
 
@@ -332,28 +358,35 @@ def _map_frames(map_: Map, notes: list[str]) -> dict[str, Frame]:
 def _view_geometry(
     mapping: Sequence[np.ndarray], points: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-    """(up, look_at, eye, frustum scale) from the mapping poses and the splat centres."""
+    """(up, look_at, eye, frustum scale) from the mapping poses and the splat centres.
+
+    The eye is behind and above the mapping cameras, looking the way they look on average: the map is seen
+    from about where it was captured (from far outside, a few-shot map is mostly its large background
+    splats), with the cameras in front of the eye."""
     rotations = np.array([np.asarray(p)[:3, :3] for p in mapping])
     centres = np.array([camera_center(p) for p in mapping])
     up = -rotations[:, 1, :].mean(axis=0)  # camera y points down: "up" is minus the y axes, in the world
     up = up / np.linalg.norm(up) if np.linalg.norm(up) > 1e-9 else np.array([0.0, 0.0, 1.0])
-    cloud = np.concatenate([centres, points[np.isfinite(points).all(axis=1)]], axis=0)
-    lo, hi = np.percentile(cloud, [2.0, 98.0], axis=0)
-    look_at = 0.5 * (lo + hi)
-    extent = max(float(np.linalg.norm(hi - lo)), 1e-3)
     forward = rotations[:, 2, :].mean(axis=0)  # the cameras' mean viewing direction
     forward -= forward.dot(up) * up
     if np.linalg.norm(forward) < 1e-6:  # cameras looking straight down (or up): any horizontal direction
         forward = np.cross(up, [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0])
     forward /= np.linalg.norm(forward)
-    eye = look_at - 0.75 * extent * forward + 0.45 * extent * up
+    middle = centres.mean(axis=0)
+    finite = points[np.isfinite(points).all(axis=1)]
+    ahead = (finite - middle) @ forward
+    depth = float(np.median(ahead[ahead > 0])) if np.any(ahead > 0) else 1.0
+    spread = float(np.linalg.norm(np.ptp(centres, axis=0))) if len(centres) > 1 else 0.0
+    reach = max(depth, spread, 1e-3)
+    look_at = middle + 0.5 * depth * forward
+    eye = middle - 0.9 * reach * forward + 0.5 * reach * up
     if len(centres) > 1:
         d = np.linalg.norm(centres[:, None, :] - centres[None, :, :], axis=2)
         np.fill_diagonal(d, np.inf)
         spacing = float(np.median(d.min(axis=1)))
     else:
-        spacing = 0.05 * extent
-    scale = float(np.clip(0.8 * spacing, 0.015 * extent, 0.06 * extent))
+        spacing = 0.05 * reach
+    scale = float(np.clip(0.8 * spacing, 0.02 * reach, 0.08 * reach))
     return up, look_at, eye, scale
 
 
@@ -367,6 +400,7 @@ def build_scene(
     error_bins: Sequence[tuple[float, float]] = DEFAULT_ERROR_BINS,
     frames: Mapping[str, Frame] | None = None,
     dataset_images: bool = True,
+    only_seen: bool = True,
 ) -> Scene:
     """The `Scene` of a map and, optionally, localized queries (see the module docstring).
 
@@ -374,11 +408,16 @@ def build_scene(
     `logs.evaluate_cli.Diagnostics` or ``{name: record}``, ``ground_truth`` a `GroundTruth` (its frames also
     give query images) or ``{name: cam_from_world}``. ``frames`` adds images and intrinsics by name; with
     ``dataset_images`` the map's own dataset is read for the mapping images (and query images it holds).
+    ``only_seen`` leaves out the Gaussians no mapping camera sees (`seen_by`).
     """
     bins = _check_bins(error_bins)
     notes: list[str] = []
     info = map.info
-    splats = splats_from_gaussians(map.gaussians, max_splats)
+    gaussians = map.gaussians
+    keep = None
+    if only_seen:
+        keep = seen_by(np.asarray(gaussians.means), [(v.pose(), v.intrinsics) for v in info.mapping])
+    splats = splats_from_gaussians(gaussians, max_splats, keep)
 
     gt_frames: dict[str, Frame] = {}
     if ground_truth is None:

@@ -32,6 +32,8 @@ from logs.view.scene import SEGMENT_COLOR, Frustum, Scene, query_overlay
 THUMBNAIL_WIDTH = 160  # pixels: the images on the mapping frustums
 OVERLAY_WIDTH = 320  # pixels per panel of the overlay shown for a selected query
 NONE_SELECTED = "(none)"
+QUERY_THICKNESS = 2.5  # screen pixels
+SELECTED_THICKNESS = 6.0
 
 
 @dataclass
@@ -137,7 +139,8 @@ def show_scene(
             thickness_units="screen",
         )
     for i, frustum in enumerate(scene.query_frustums):
-        handles.queries[frustum.name] = _add_frustum(server, f"/queries/{i:04d}", frustum, scale, 2.5)
+        node = f"/queries/{i:04d}"
+        handles.queries[frustum.name] = _add_frustum(server, node, frustum, scale, QUERY_THICKNESS)
     if gui:
         _add_gui(server, scene, gaussians, handles)
     return handles
@@ -178,8 +181,18 @@ def _add_gui(server: viser.ViserServer, scene: Scene, gaussians: object | None, 
             overlay = g.add_image(np.full((8, 8, 3), 255, np.uint8), visible=False)
         handles.gui.update(query=dropdown, details=details, overlay=overlay)
         lock = threading.Lock()
+        selected: list[str] = []
+
+        def highlight(name: str | None) -> None:
+            for old in selected:
+                handles.queries[old].thickness = QUERY_THICKNESS
+            selected.clear()
+            if name in handles.queries:
+                handles.queries[name].thickness = SELECTED_THICKNESS
+                selected.append(name)
 
         def show(name: str) -> None:
+            highlight(None if name == NONE_SELECTED else name)
             if name == NONE_SELECTED:
                 overlay.visible = False
                 return
