@@ -239,6 +239,11 @@ def test_scene_without_ground_truth_or_pose_file(world):
     assert scene.failures == [("images/v5", "not in the pose file")]
     assert [q.status for q in scene.queries] == ["ok", "ok", "ok", "missing"]
     assert len(scene.query_frustums) == 3
+    # A pose file that lacks a query its diagnostics localized: missing from the pose file, not "failed".
+    fewer = {n: p for n, p in read_poses(world["poses"]).items() if n != "images/v3"}
+    scene = build_scene(m, poses=fewer, diagnostics=load_diagnostics(world["diag"]), max_splats=1000)
+    assert scene.failures == [("images/v3", "not in the pose file"), ("images/v5", "too few inliers (3)")]
+    assert scene.query("images/v3").pnp_cam_from_world is not None and len(scene.pnp_frustums) == 3
     # The map alone: splats and mapping cameras.
     scene = build_scene(m, dataset_images=False)
     assert scene.queries == [] and len(scene.mapping) == 2 and scene.mapping[0].image_path is None

@@ -472,11 +472,13 @@ def build_scene(
         pnp = _matrix(pnp_value, f"{where}: coarse_cam_from_world") if pnp_value is not None else None
         if final is not None:
             status, reason = STATUS_OK, None
-        elif record:
+        elif record and record.get("status") != STATUS_OK:
             status = STATUS_FAILED
             reason = str(record.get("reason") or record.get("status") or "no pose")
+        elif poses is not None:
+            status, reason = STATUS_MISSING, "not in the pose file"
         else:
-            status, reason = STATUS_MISSING, "not in the pose file" if poses is not None else "no record"
+            status, reason = STATUS_MISSING, "no pose in its diagnostics record" if record else "no record"
         gt = gt_poses.get(name)
         frame = known.get(name)
         q = QueryView(
