@@ -78,7 +78,7 @@ def main() -> int:
                     placed = [q for q in scene.queries if q.t_err is not None]
                     name = max(placed, key=lambda q: q.t_err).name
                 handles.select(name)
-                time.sleep(args.settle)
+                time.sleep(3.0 * args.settle)  # the overlay image travels and a busy page draws late
                 save(browser.screenshot(), args.out / "view-query.png")
     finally:
         view_server.stop_server(server)
