@@ -192,17 +192,16 @@ def _add_gui(server: viser.ViserServer, scene: Scene, gaussians: object | None, 
                 selected.append(name)
 
         def show(name: str) -> None:
-            highlight(None if name == NONE_SELECTED else name)
-            if name == NONE_SELECTED:
-                overlay.visible = False
-                return
-            query = scene.query(name)
-            with lock:
-                text = query.markdown()
+            with lock:  # clicks run on viser's thread pool: one selection at a time
+                highlight(None if name == NONE_SELECTED else name)
+                if name == NONE_SELECTED:
+                    overlay.visible = False
+                    return
+                text = scene.query(name).markdown()
                 image = None
                 if gaussians is not None:
                     try:
-                        image, notes = query_overlay(gaussians, query, OVERLAY_WIDTH)
+                        image, notes = query_overlay(gaussians, scene.query(name), OVERLAY_WIDTH)
                     except (OSError, LogsError) as err:
                         notes = [f"no overlay: {err}"]
                     if notes:
