@@ -27,8 +27,9 @@ from synthetic_scene import HEIGHT, INTRINSICS, WIDTH, make_room, view_poses, wr
 
 from logs import _core, cli, report
 from logs.evaluate_cli import load_diagnostics, load_ground_truth
+from logs.geometry import camera_center, exp_se3, quat_to_rotmat
 from logs.mapdir import Map, MapInfo, MappingView
-from logs.poses import camera_center, exp_se3, quat_to_rotmat, read_poses, write_poses
+from logs.poses import read_poses, write_poses
 from logs.view import build_scene, query_overlay
 from logs.view import scene as view_scene
 from logs.view.command import VIEW_JSON

@@ -45,13 +45,12 @@ import numpy as np
 from logs.datasets import Frame, Intrinsics, strip_image_suffix
 from logs.errors import InputError, LogsError
 from logs.evaluate import pose_errors
-from logs.poses import camera_center, check_pose, rotation_angle, rotmat_to_quat
+from logs.geometry import SH_C0, camera_center, check_pose, rotation_angle, rotmat_to_quat
 
 if TYPE_CHECKING:
     from logs.evaluate_cli import Diagnostics, GroundTruth
     from logs.mapdir import Map
 
-SH_C0 = 0.28209479177387814
 MAX_SPLATS = 300_000  # Gaussians shown at most; larger maps are shown through a random subset
 SUBSET_SEED = 0
 # (translation in the map's units, rotation in degrees): a query's colour is the first bin holding both errors
