@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("logs.evaluate_cli", "pose file + ground truth -> metrics table, CSV, JSON, report"),
     "render": ("logs.render_cli", "map + pose -> PNG (colour, depth or occupancy)"),
     "demo": ("logs.demo", "the whole pipeline on a built-in synthetic scene"),
+    "bench": ("logs.bench", "time rendering, backward passes and refiner iterations (table, JSON)"),
 }
 
 

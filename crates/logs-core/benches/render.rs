@@ -1,30 +1,26 @@
-//! Rendering benchmarks on a fixed-seed synthetic scene: 100k Gaussians, 640×480, SH degree 3.
-//! `cargo bench -p logs-core --bench render`; medians are what the issues quote.
+//! Rendering benchmarks on fixed-seed synthetic scenes: 100k Gaussians, 640×480, SH degree 3.
+//! `cargo bench -p logs-core --bench render`; medians are what the issues quote. `python -m logs bench
+//! --synthetic 100000 --width 640 --height 480 --fx 499.2` times the same frustum scene and cases through the
+//! Python API (the refinement iterations are in `benches/refine.rs`).
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use logs_core::grad::{backward, backward_pose, ImageCotangents};
 use logs_core::render::{render, RenderSettings};
 use logs_core::se3::Pose;
-use logs_core::synthetic::{random_scene, room_scene, Rng, SceneSpec};
+use logs_core::synthetic::{frustum_scene, room_scene, Rng};
 use logs_core::{Camera, Gaussians};
 
 /// "room": 100k flat, mostly opaque Gaussians on the walls of a textured room — what a trained indoor map
-/// looks like (compositing stops after a few dozen splats). "volume": 100k Gaussians filling the view
-/// frustum at depths 1–8 m — a worst case with deep overlap and little early termination.
+/// looks like (compositing stops after a few dozen splats). "frustum": 100k Gaussians filling the view
+/// frustum at depths 2–6 ([`frustum_scene`], fx = 499.2, the scene of issue 13) — deep overlap, compositing
+/// stops after a few hundred splats.
 fn scenes() -> Vec<(&'static str, Gaussians, Camera, Pose)> {
-    let camera = Camera::new(525.0, 525.0, 320.0, 240.0, 640, 480).unwrap();
     let pose = Pose::identity();
-    let spec = SceneSpec {
-        count: 100_000,
-        sh_degree: 3,
-        depth: (1.0, 8.0),
-        log_scale: (-4.6, -3.0),
-        raw_opacity: (-2.0, 3.0),
-        sh_rest: 0.2,
-    };
+    let room_camera = Camera::new(525.0, 525.0, 320.0, 240.0, 640, 480).unwrap();
+    let frustum_camera = Camera::new(499.2, 499.2, 320.0, 240.0, 640, 480).unwrap();
     vec![
-        ("room", room_scene(42, 100_000, 3, &camera, &pose), camera, pose),
-        ("volume", random_scene(42, &spec, &camera, &pose), camera, pose),
+        ("room", room_scene(42, 100_000, 3, &room_camera, &pose), room_camera, pose),
+        ("frustum", frustum_scene(42, 100_000, 3, &frustum_camera, &pose), frustum_camera, pose),
     ]
 }
 
@@ -58,6 +54,12 @@ fn bench_scene(c: &mut Criterion, name: &str, g: &Gaussians, camera: &Camera, po
         b.iter(|| {
             let (_, state) = render(g, &camera, &pose, &settings);
             backward(g, &state, &cot).unwrap()
+        })
+    });
+    group.bench_function("forward_plus_backward_pose", |b| {
+        b.iter(|| {
+            let (_, state) = render(g, &camera, &pose, &settings);
+            backward_pose(g, &state, &cot).unwrap()
         })
     });
     group.finish();

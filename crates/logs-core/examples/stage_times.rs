@@ -1,19 +1,25 @@
-//! Prints the median time of each rendering stage on the benchmark's room scene (a profiling aid, not a
-//! benchmark: `cargo run --release -p logs-core --example stage_times`).
+//! Median time of each rendering stage and of the composite passes the benchmarks time, on the benchmarks'
+//! fixed-seed scenes (a profiling aid, not a benchmark):
+//! `cargo run --release -p logs-core --example stage_times [frustum|room] [runs]` (default `frustum 9`).
+//! Lines are `name  milliseconds`, so two builds can be run alternately and compared.
 
+use std::hint::black_box;
 use std::time::Instant;
 
-use logs_core::grad::{project::project_backward, rasterize::rasterize_backward, ImageCotangents};
-use logs_core::render::{project, rasterize, render, tiles, RenderSettings};
-use logs_core::se3::Pose;
-use logs_core::synthetic::room_scene;
+use logs_core::grad::{backward, backward_pose, project, rasterize::rasterize_backward, ImageCotangents};
+use logs_core::refine::{damped_step, Level, Objective, Query, RefineOptions};
+use logs_core::render::{self, render, tiles, RenderSettings};
+use logs_core::se3::{exp, Pose};
+use logs_core::synthetic::{frustum_scene, room_scene, Rng};
 use logs_core::Camera;
+use nalgebra::Vector6;
 
-fn median_ms(mut f: impl FnMut()) -> f64 {
-    let mut times: Vec<f64> = (0..9)
+fn median_ms<R>(runs: usize, mut f: impl FnMut() -> R) -> f64 {
+    black_box(f());
+    let mut times: Vec<f64> = (0..runs)
         .map(|_| {
             let start = Instant::now();
-            f();
+            black_box(f());
             start.elapsed().as_secs_f64() * 1e3
         })
         .collect();
@@ -22,32 +28,86 @@ fn median_ms(mut f: impl FnMut()) -> f64 {
 }
 
 fn main() {
-    let camera = Camera::new(525.0, 525.0, 320.0, 240.0, 640, 480).unwrap();
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let scene = args.first().map_or("frustum", |s| s.as_str());
+    let runs: usize = args.get(1).map_or(9, |s| s.parse().expect("runs must be a number"));
     let pose = Pose::identity();
-    let g = room_scene(42, 100_000, 3, &camera, &pose);
-    let settings = RenderSettings::default();
-    let splats = project::project(&g, &camera, &pose, &settings);
-    let bins = tiles::bin(&splats, &camera);
-    let (_, state) = render(&g, &camera, &pose, &settings);
-    let v_color = vec![0.1f32; 3 * camera.num_pixels()];
-    let cot = ImageCotangents { v_color: &v_color, v_depth: None, v_occupancy: None };
-    let sg = rasterize_backward(&state, &cot);
-    println!("threads        {}", rayon::current_num_threads());
-    let mut pixel_evals = 0usize;
-    for t in 0..bins.num_tiles() {
-        let ty = t as u32 / bins.tiles_x;
-        for &id in bins.tile(t) {
-            let s = &splats[id as usize];
-            let top = (ty * 16) as f32 + 0.5;
-            let r0 = (s.mean2d[1] - s.extent[1] - top).ceil().max(0.0);
-            let r1 = ((s.mean2d[1] + s.extent[1] - top).floor() + 1.0).min(16.0);
-            pixel_evals += ((r1 - r0).max(0.0) * 16.0) as usize;
+    let (camera, g) = match scene {
+        "frustum" => {
+            let camera = Camera::new(499.2, 499.2, 320.0, 240.0, 640, 480).unwrap();
+            (camera, frustum_scene(42, 100_000, 3, &camera, &pose))
         }
-    }
-    println!("pixel evals    {pixel_evals} (upper bound, no early stop)");
-    println!("project        {:8.2} ms", median_ms(|| drop(project::project(&g, &camera, &pose, &settings))));
-    println!("bin            {:8.2} ms", median_ms(|| drop(tiles::bin(&splats, &camera))));
-    println!("rasterize      {:8.2} ms", median_ms(|| drop(rasterize::rasterize(&splats, &bins, &camera, [0.0; 3]))));
-    println!("raster bwd     {:8.2} ms", median_ms(|| drop(rasterize_backward(&state, &cot))));
-    println!("project bwd    {:8.2} ms", median_ms(|| drop(project_backward(&g, &state, &sg))));
+        "room" => {
+            let camera = Camera::new(525.0, 525.0, 320.0, 240.0, 640, 480).unwrap();
+            (camera, room_scene(42, 100_000, 3, &camera, &pose))
+        }
+        other => panic!("unknown scene {other:?} (frustum or room)"),
+    };
+    let settings = RenderSettings::default();
+    let mut rng = Rng::new(7);
+    let v_color: Vec<f32> = (0..3 * camera.num_pixels()).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
+    let v_depth: Vec<f32> = (0..camera.num_pixels()).map(|_| rng.uniform(-0.1, 0.1) as f32).collect();
+    let cot = ImageCotangents { v_color: &v_color, v_depth: Some(&v_depth), v_occupancy: None };
+    let (_, state) = render(&g, &camera, &pose, &settings);
+    let sg = rasterize_backward(&state, &cot);
+    println!(
+        "# scene {scene}, {} Gaussians, {} tile entries, {} threads",
+        g.len(),
+        state.bins.ids.len(),
+        rayon::current_num_threads()
+    );
+
+    let report = |name: &str, ms: f64| println!("{name:<22} {ms:8.2}");
+    report("project", median_ms(runs, || black_box(render::project::project(&g, &camera, &pose, &settings))));
+    report("bin", median_ms(runs, || black_box(tiles::bin(&state.splats, &camera))));
+    report(
+        "rasterize",
+        median_ms(runs, || black_box(render::rasterize::rasterize(&state.splats, &state.bins, &camera, [0.0; 3]))),
+    );
+    report("raster_bwd", median_ms(runs, || black_box(rasterize_backward(&state, &cot))));
+    report("project_bwd", median_ms(runs, || black_box(project::project_backward(&g, &state, &sg))));
+    report("project_bwd_pose", median_ms(runs, || black_box(project::project_backward_pose(&g, &state, &sg))));
+    report("forward", median_ms(runs, || black_box(render(&g, &camera, &pose, &settings))));
+    report(
+        "forward_backward",
+        median_ms(runs, || {
+            let (_, state) = render(&g, &camera, &pose, &settings);
+            black_box(backward(&g, &state, &cot).unwrap())
+        }),
+    );
+    report(
+        "forward_backward_pose",
+        median_ms(runs, || {
+            let (_, state) = render(&g, &camera, &pose, &settings);
+            black_box(backward_pose(&g, &state, &cot).unwrap())
+        }),
+    );
+
+    // One refinement iteration of each optimiser from 2 cm / 1° off the pose the query was rendered at.
+    let (query, _) = render(&g, &camera, &pose, &settings);
+    let (t, r) = (0.02, 1f64.to_radians());
+    let init = exp(&Vector6::new(0.6 * t, -0.48 * t, 0.64 * t, 0.48 * r, -0.6 * r, 0.64 * r)).compose(&pose);
+    let q = Query { color: &query.color, depth: None, keypoints: None };
+    let gn = RefineOptions::gauss_newton();
+    let level = Level::new(&camera, &q, 0, &gn.mask).unwrap();
+    let (images, _) = render(&g, &camera, &init, &gn.settings);
+    let objective = Objective::new(&level, &images.occupancy, &gn).unwrap();
+    let adam = RefineOptions::adam();
+    let objective_l1 = Objective::new(&level, &images.occupancy, &adam).unwrap();
+    report(
+        "gauss_newton_iteration",
+        median_ms(runs, || {
+            let e = objective.evaluate(&g, &init, 0.0, 0.0);
+            let ne = objective.normal_equations(&g, &e).unwrap();
+            let inv = 1.0 / objective.count as f64;
+            black_box(damped_step(&(ne.h * inv), &(ne.g * inv), 1e-4, 8))
+        }),
+    );
+    report(
+        "adam_iteration",
+        median_ms(runs, || {
+            let e = objective_l1.evaluate(&g, &init, 0.0, 0.0);
+            black_box(objective_l1.gradient(&g, &e).unwrap())
+        }),
+    );
 }

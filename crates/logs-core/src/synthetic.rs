@@ -80,6 +80,19 @@ pub fn random_scene(seed: u64, spec: &SceneSpec, camera: &Camera, cam_from_world
     g
 }
 
+/// The ranges of [`frustum_scene`]: depths 2–6, σ about 1–5 cm (a few pixels at VGA), opacities 0.12–0.95,
+/// view-dependent colour of amplitude 0.2 per SH coefficient.
+pub fn frustum_spec(count: usize, sh_degree: usize) -> SceneSpec {
+    SceneSpec { count, sh_degree, depth: (2.0, 6.0), log_scale: (-4.6, -3.0), raw_opacity: (-2.0, 3.0), sh_rest: 0.2 }
+}
+
+/// The speed benchmark's scene (issue 13): `count` random Gaussians filling the view frustum of `camera` at
+/// `cam_from_world` between depths 2 and 6 ([`frustum_spec`]) — deep overlap, every pixel covered, compositing
+/// stopping after a few hundred splats. Fixed `seed`, so the Rust and Python benchmarks time the same scene.
+pub fn frustum_scene(seed: u64, count: usize, sh_degree: usize, camera: &Camera, cam_from_world: &Pose) -> Gaussians {
+    random_scene(seed, &frustum_spec(count, sh_degree), camera, cam_from_world)
+}
+
 /// Half-sizes and centre of the box-shaped room of [`room_scene`], in world units.
 pub const ROOM_HALF_SIZE: [f64; 3] = [3.0, 2.0, 3.5];
 pub const ROOM_CENTER: [f64; 3] = [0.0, 0.0, 2.5];

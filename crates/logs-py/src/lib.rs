@@ -6,6 +6,7 @@ use pyo3::prelude::*;
 mod arrays;
 mod error;
 mod gaussians;
+mod pool;
 mod refine;
 mod render;
 mod train;
@@ -17,7 +18,9 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<render::PyCamera>()?;
     m.add_class::<render::PyRenderResult>()?;
     m.add_function(wrap_pyfunction!(render::render, m)?)?;
-    m.add_function(wrap_pyfunction!(render::num_threads, m)?)?;
+    m.add_function(wrap_pyfunction!(pool::num_threads, m)?)?;
+    m.add_function(wrap_pyfunction!(pool::set_num_threads, m)?)?;
+    m.add_function(wrap_pyfunction!(render::synthetic_frustum, m)?)?;
     m.add_function(wrap_pyfunction!(gaussians::synthetic_room, m)?)?;
     train::register(m)?;
     refine::register(m)?;

@@ -145,7 +145,7 @@ pub fn refine_pose<'py>(
     let result = py
         .detach(|| {
             let query = Query { color: &color, depth: depth.as_deref(), keypoints: keypoints.as_deref() };
-            refine(&g, &cam, &init, &query, &options)
+            crate::pool::install(|| refine(&g, &cam, &init, &query, &options))
         })
         .py_err(py)?;
 
@@ -197,8 +197,10 @@ pub fn pose_jacobian<'py>(
     let (g, cam) = (gaussians.inner.clone(), camera.inner);
     let jac = py
         .detach(|| {
-            let (_, state) = render(&g, &cam, &pose, &settings);
-            logs_core::jacobian::pose_jacobians(&g, &state)
+            crate::pool::install(|| {
+                let (_, state) = render(&g, &cam, &pose, &settings);
+                logs_core::jacobian::pose_jacobians(&g, &state)
+            })
         })
         .py_err(py)?;
     let (h, w) = (cam.height as usize, cam.width as usize);

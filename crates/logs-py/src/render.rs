@@ -9,6 +9,7 @@ use pyo3::types::PyDict;
 use crate::arrays::{array, finite_f32, to_numpy};
 use crate::error::{input_error, IntoPyResult};
 use crate::gaussians::PyGaussians;
+use crate::pool;
 use logs_core::grad::{backward, backward_pose, ImageCotangents};
 use logs_core::render::{Images, RenderSettings, RenderState};
 use logs_core::{Camera, Gaussians, Pose};
@@ -146,7 +147,7 @@ impl PyRenderResult {
         let (grads, v_pose) = py
             .detach(|| {
                 let cot = ImageCotangents { v_color: &vc, v_depth: vd.as_deref(), v_occupancy: vo.as_deref() };
-                backward(&self.gaussians, &self.state, &cot)
+                pool::install(|| backward(&self.gaussians, &self.state, &cot))
             })
             .py_err(py)?;
         let n = self.gaussians.len();
@@ -173,7 +174,7 @@ impl PyRenderResult {
         let v_pose = py
             .detach(|| {
                 let cot = ImageCotangents { v_color: &vc, v_depth: vd.as_deref(), v_occupancy: vo.as_deref() };
-                backward_pose(&self.gaussians, &self.state, &cot)
+                pool::install(|| backward_pose(&self.gaussians, &self.state, &cot))
             })
             .py_err(py)?;
         to_numpy(py, v_pose.to_vec(), &[6])
@@ -203,12 +204,27 @@ pub fn render(
     let settings = RenderSettings { background, near, far, ..Default::default() };
     let g = gaussians.inner.clone();
     let cam = camera.inner;
-    let (images, state) = py.detach(|| logs_core::render::render(&g, &cam, &pose, &settings));
+    let (images, state) = py.detach(|| pool::install(|| logs_core::render::render(&g, &cam, &pose, &settings)));
     Ok(PyRenderResult { gaussians: g, images, state })
 }
 
-/// Number of threads the core uses (rayon's global pool; set RAYON_NUM_THREADS before import to change it).
+/// The fixed-seed scene of the speed benchmarks (`logs_core::synthetic::frustum_scene`): `count` random
+/// Gaussians filling the view frustum of `camera` at `cam_from_world` [4,4] between depths 2 and 6.
 #[pyfunction]
-pub fn num_threads() -> usize {
-    rayon::current_num_threads()
+#[pyo3(signature = (count, sh_degree, camera, cam_from_world, seed=42))]
+pub fn synthetic_frustum(
+    py: Python<'_>,
+    count: usize,
+    sh_degree: usize,
+    camera: &PyCamera,
+    cam_from_world: &Bound<'_, PyAny>,
+    seed: u64,
+) -> PyResult<PyGaussians> {
+    if sh_degree > 3 {
+        return Err(input_error(py, format!("sh_degree must be 0..=3, got {sh_degree}")));
+    }
+    let pose = pose_from_numpy(cam_from_world)?;
+    let cam = camera.inner;
+    let g = py.detach(|| logs_core::synthetic::frustum_scene(seed, count, sh_degree, &cam, &pose));
+    Ok(PyGaussians { inner: Arc::new(g) })
 }

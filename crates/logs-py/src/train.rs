@@ -116,7 +116,11 @@ impl PyTrainer {
         let remaining = self.inner.config.iterations.saturating_sub(self.inner.iteration);
         let trainer = &mut self.inner;
         let reports = py
-            .detach(|| (0..n.min(remaining)).map(|_| trainer.step()).collect::<logs_core::Result<Vec<_>>>())
+            .detach(|| {
+                crate::pool::install(|| {
+                    (0..n.min(remaining)).map(|_| trainer.step()).collect::<logs_core::Result<Vec<_>>>()
+                })
+            })
             .py_err(py)?;
         reports
             .iter()
