@@ -1,6 +1,7 @@
 //! Median time of each rendering stage and of the composite passes the benchmarks time, on the benchmarks'
 //! fixed-seed scenes (a profiling aid, not a benchmark):
-//! `cargo run --release -p logs-core --example stage_times [frustum|room] [runs]` (default `frustum 9`).
+//! `cargo run --release -p logs-core --example stage_times [frustum|room] [runs] [only]` (default `frustum 9`;
+//! `only` times just the case of that name, or with a trailing `*` those starting with it, e.g. for instruction counts under callgrind).
 //! Lines are `name  milliseconds`, so two builds can be run alternately and compared.
 
 use std::hint::black_box;
@@ -31,6 +32,7 @@ fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let scene = args.first().map_or("frustum", |s| s.as_str());
     let runs: usize = args.get(1).map_or(9, |s| s.parse().expect("runs must be a number"));
+    let only = args.get(2).cloned().unwrap_or_default();
     let pose = Pose::identity();
     let (camera, g) = match scene {
         "frustum" => {
@@ -57,32 +59,57 @@ fn main() {
         rayon::current_num_threads()
     );
 
+    let selected = |name: &str| match only.strip_suffix('*') {
+        Some(prefix) => name.starts_with(prefix),
+        None => only.is_empty() || name == only,
+    };
     let report = |name: &str, ms: f64| println!("{name:<22} {ms:8.2}");
-    report("project", median_ms(runs, || black_box(render::project::project(&g, &camera, &pose, &settings))));
-    report("bin", median_ms(runs, || black_box(tiles::bin(&state.splats, &camera))));
-    report(
-        "rasterize",
-        median_ms(runs, || black_box(render::rasterize::rasterize(&state.splats, &state.bins, &camera, [0.0; 3]))),
-    );
-    report("raster_bwd", median_ms(runs, || black_box(rasterize_backward(&state, &cot))));
-    report("project_bwd", median_ms(runs, || black_box(project::project_backward(&g, &state, &sg))));
-    report("project_bwd_pose", median_ms(runs, || black_box(project::project_backward_pose(&g, &state, &sg))));
-    report("forward", median_ms(runs, || black_box(render(&g, &camera, &pose, &settings))));
-    report(
-        "forward_backward",
-        median_ms(runs, || {
-            let (_, state) = render(&g, &camera, &pose, &settings);
-            black_box(backward(&g, &state, &cot).unwrap())
-        }),
-    );
-    report(
-        "forward_backward_pose",
-        median_ms(runs, || {
-            let (_, state) = render(&g, &camera, &pose, &settings);
-            black_box(backward_pose(&g, &state, &cot).unwrap())
-        }),
-    );
+    if selected("project") {
+        report("project", median_ms(runs, || black_box(render::project::project(&g, &camera, &pose, &settings))));
+    }
+    if selected("bin") {
+        report("bin", median_ms(runs, || black_box(tiles::bin(&state.splats, &camera))));
+    }
+    if selected("rasterize") {
+        report(
+            "rasterize",
+            median_ms(runs, || black_box(render::rasterize::rasterize(&state.splats, &state.bins, &camera, [0.0; 3]))),
+        );
+    }
+    if selected("raster_bwd") {
+        report("raster_bwd", median_ms(runs, || black_box(rasterize_backward(&state, &cot))));
+    }
+    if selected("project_bwd") {
+        report("project_bwd", median_ms(runs, || black_box(project::project_backward(&g, &state, &sg))));
+    }
+    if selected("project_bwd_pose") {
+        report("project_bwd_pose", median_ms(runs, || black_box(project::project_backward_pose(&g, &state, &sg))));
+    }
+    if selected("forward") {
+        report("forward", median_ms(runs, || black_box(render(&g, &camera, &pose, &settings))));
+    }
+    if selected("forward_backward") {
+        report(
+            "forward_backward",
+            median_ms(runs, || {
+                let (_, state) = render(&g, &camera, &pose, &settings);
+                black_box(backward(&g, &state, &cot).unwrap())
+            }),
+        );
+    }
+    if selected("forward_backward_pose") {
+        report(
+            "forward_backward_pose",
+            median_ms(runs, || {
+                let (_, state) = render(&g, &camera, &pose, &settings);
+                black_box(backward_pose(&g, &state, &cot).unwrap())
+            }),
+        );
+    }
 
+    if !selected("gauss_newton_iteration") && !selected("adam_iteration") {
+        return;
+    }
     // One refinement iteration of each optimiser from 2 cm / 1° off the pose the query was rendered at.
     let (query, _) = render(&g, &camera, &pose, &settings);
     let (t, r) = (0.02, 1f64.to_radians());
@@ -94,20 +121,24 @@ fn main() {
     let objective = Objective::new(&level, &images.occupancy, &gn).unwrap();
     let adam = RefineOptions::adam();
     let objective_l1 = Objective::new(&level, &images.occupancy, &adam).unwrap();
-    report(
-        "gauss_newton_iteration",
-        median_ms(runs, || {
-            let e = objective.evaluate(&g, &init, 0.0, 0.0);
-            let ne = objective.normal_equations(&g, &e).unwrap();
-            let inv = 1.0 / objective.count as f64;
-            black_box(damped_step(&(ne.h * inv), &(ne.g * inv), 1e-4, 8))
-        }),
-    );
-    report(
-        "adam_iteration",
-        median_ms(runs, || {
-            let e = objective_l1.evaluate(&g, &init, 0.0, 0.0);
-            black_box(objective_l1.gradient(&g, &e).unwrap())
-        }),
-    );
+    if selected("gauss_newton_iteration") {
+        report(
+            "gauss_newton_iteration",
+            median_ms(runs, || {
+                let e = objective.evaluate(&g, &init, 0.0, 0.0);
+                let ne = objective.normal_equations(&g, &e).unwrap();
+                let inv = 1.0 / objective.count as f64;
+                black_box(damped_step(&(ne.h * inv), &(ne.g * inv), 1e-4, 8))
+            }),
+        );
+    }
+    if selected("adam_iteration") {
+        report(
+            "adam_iteration",
+            median_ms(runs, || {
+                let e = objective_l1.evaluate(&g, &init, 0.0, 0.0);
+                black_box(objective_l1.gradient(&g, &e).unwrap())
+            }),
+        );
+    }
 }

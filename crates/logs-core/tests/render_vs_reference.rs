@@ -114,3 +114,67 @@ fn render_is_identical_for_any_thread_count() {
         assert!(run(threads) == one, "{threads} threads changed the image");
     }
 }
+
+/// The rasterizer's own f32 α of splat `s` at pixel centre `(x, y)` (the scalar twin of its SIMD terms), or
+/// `None` where it skips the splat.
+fn fast_alpha(s: &logs_core::render::Splat, x: f32, y: f32) -> Option<f32> {
+    use logs_core::render::project::{ALPHA_MAX, ALPHA_MIN};
+    let (dx, dy) = (x - s.mean2d[0], y - s.mean2d[1]);
+    let [a, b, c] = s.conic;
+    let power = -0.5 * (a * dx * dx + c * dy * dy) - b * dx * dy;
+    let alpha = (s.opacity * logs_core::fastmath::exp_neg(power)).min(ALPHA_MAX);
+    (power <= 0.0 && alpha >= ALPHA_MIN).then_some(alpha)
+}
+
+#[test]
+fn tile_lists_and_masks_cover_every_pixel_a_splat_reaches() {
+    // Round, elongated (up to 1000:1), huge and tiny splats, partly off screen, on an odd-sized image.
+    let camera = Camera::new(70.0, 66.0, 37.3, 21.1, 75, 53).unwrap();
+    for seed in 0..6 {
+        let pose = random_pose(seed);
+        let spec = SceneSpec {
+            count: 300,
+            sh_degree: 0,
+            depth: (0.3, 6.0),
+            log_scale: (-5.0, 0.5),
+            raw_opacity: (-5.0, 8.0),
+            sh_rest: 0.0,
+        };
+        let mut g = random_scene(seed + 40, &spec, &camera, &pose);
+        for i in (0..g.len()).step_by(4) {
+            g.log_scales[i] = [-6.0, 0.9, -6.0];
+        }
+        let (_, state) = render(&g, &camera, &pose, &RenderSettings::default());
+        let bins = &state.bins;
+        let (mut listed, mut reached) = (0, 0);
+        for t in 0..bins.num_tiles() {
+            let (tx, ty) = (t as u32 % bins.tiles_x, t as u32 / bins.tiles_x);
+            let entries: std::collections::HashMap<u32, u32> =
+                bins.tile(t).iter().copied().zip(bins.tile_masks(t).iter().copied()).collect();
+            listed += entries.len();
+            for (i, s) in state.splats.iter().enumerate() {
+                if !s.is_visible() {
+                    continue;
+                }
+                for r in 0..16 {
+                    for col in 0..16 {
+                        let (px, py) = (tx * 16 + col, ty * 16 + r);
+                        if px >= camera.width || py >= camera.height {
+                            continue;
+                        }
+                        if fast_alpha(s, px as f32 + 0.5, py as f32 + 0.5).is_some() {
+                            reached += 1;
+                            let bit = 16 * (col / 8) + r;
+                            let mask = entries.get(&(i as u32)).copied().unwrap_or(0);
+                            assert!(
+                                mask >> bit & 1 == 1,
+                                "seed {seed}: splat {i} reaches pixel ({px}, {py}) of tile {t}"
+                            );
+                        }
+                    }
+                }
+            }
+        }
+        assert!(reached > 10_000 && listed > 1_000, "seed {seed}: {reached} pixel hits, {listed} entries");
+    }
+}

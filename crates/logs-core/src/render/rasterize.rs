@@ -7,9 +7,13 @@
 //! (not normalised), occupancy `1 − T_final`, and for the backward pass `T_final` and `n_contrib` — the
 //! number of list entries up to and including the last one that contributed.
 //!
-//! Layout for speed: a tile is 256 pixels held as 32 eight-lane vectors per quantity (`wide::f32x8`); for
-//! each splat the loop runs over all pixels of the rows its bounding box touches, branch-free with lane
-//! masks. Rows outside the box cannot reach α ≥ 1/255, so skipping them changes nothing.
+//! Layout for speed: a tile is 256 pixels held as 32 eight-lane vectors (`wide::f32x8`, vector `v` = row
+//! `v % 16`, columns `8·(v / 16)..+8`). The list is taken [`CHUNK`] entries at a time (their parameters
+//! gathered as structure-of-arrays); each vector still compositing then walks, front to back with its state
+//! in registers, the chunk's entries whose row-segment mask ([`TileBins::masks`]) reaches it, branch-free
+//! over its lanes, and drops out for good once its last lane stopped. Segments outside an entry's mask
+//! cannot reach α ≥ 1/255, so skipping them changes nothing: every pixel sees exactly the operations of the
+//! plain per-pixel loop above, in the same order.
 //! Tile rows are rendered in parallel; every pixel is written by exactly one task.
 
 use rayon::prelude::*;
@@ -87,62 +91,163 @@ struct TileOut<'a> {
     n_contrib: &'a mut [u32],
 }
 
-fn rasterize_tile(tx: u32, ty: u32, ids: &[u32], splats: &[Splat], out: &mut TileOut) {
+/// Entries of a tile list gathered at a time (their parameters as structure-of-arrays).
+pub(crate) const CHUNK: usize = 64;
+
+/// The compositing parameters of up to [`CHUNK`] consecutive entries of a tile list.
+pub(crate) struct ChunkParams {
+    pub mx: [f32; CHUNK],
+    pub my: [f32; CHUNK],
+    pub conic: [[f32; CHUNK]; 3],
+    pub opacity: [f32; CHUNK],
+    pub color: [[f32; CHUNK]; 3],
+    pub depth: [f32; CHUNK],
+}
+
+impl ChunkParams {
+    pub(crate) fn new() -> Self {
+        Self {
+            mx: [0.0; CHUNK],
+            my: [0.0; CHUNK],
+            conic: [[0.0; CHUNK]; 3],
+            opacity: [0.0; CHUNK],
+            color: [[0.0; CHUNK]; 3],
+            depth: [0.0; CHUNK],
+        }
+    }
+
+    #[inline]
+    pub(crate) fn gather(&mut self, ids: &[u32], splats: &[Splat]) {
+        for (e, &id) in ids.iter().enumerate() {
+            let s = &splats[id as usize];
+            self.mx[e] = s.mean2d[0];
+            self.my[e] = s.mean2d[1];
+            for k in 0..3 {
+                self.conic[k][e] = s.conic[k];
+                self.color[k][e] = s.color[k];
+            }
+            self.opacity[e] = s.opacity;
+            self.depth[e] = s.depth;
+        }
+    }
+}
+
+/// `cover[v]`: bit `e` set when entry `e` of the chunk may reach vector `v` (bit `v` of its mask), for the
+/// vectors in `wanted`.
+#[inline]
+pub(crate) fn transpose_masks(masks: &[u32], wanted: u32, cover: &mut [u64; TILE_VECS]) {
+    *cover = [0; TILE_VECS];
+    for (e, &m) in masks.iter().enumerate() {
+        let mut m = m & wanted;
+        while m != 0 {
+            let v = m.trailing_zeros() as usize;
+            cover[v] |= 1 << e;
+            m &= m - 1;
+        }
+    }
+}
+
+/// The `(row, half)` of tile vector `v` (mask bit `16·h + r`).
+#[inline(always)]
+pub(crate) fn vector_row_half(v: usize) -> (usize, usize) {
+    (v % TS, v / TS)
+}
+
+/// The per-lane terms of entry `e` of a chunk at eight pixels, as [`splat_alpha_x8`] computes them for the
+/// splat (the same operations, so the same bits).
+#[inline(always)]
+pub(crate) fn chunk_alpha_x8(p: &ChunkParams, e: usize, dx: f32x8, dy: f32x8) -> (f32x8, f32x8, f32x8, f32x8) {
+    let (a, b, c) = (f32x8::splat(p.conic[0][e]), f32x8::splat(p.conic[1][e]), f32x8::splat(p.conic[2][e]));
+    let power = f32x8::splat(-0.5) * (a * dx * dx + c * dy * dy) - b * dx * dy;
+    let g = exp_neg_x8(power);
+    let raw = f32x8::splat(p.opacity[e]) * g;
+    let alpha = raw.fast_min(f32x8::splat(ALPHA_MAX));
+    let counts = power.simd_le(f32x8::ZERO) & alpha.simd_ge(f32x8::splat(ALPHA_MIN));
+    (g, raw, alpha, counts)
+}
+
+fn rasterize_tile(tx: u32, ty: u32, ids: &[u32], masks: &[u32], splats: &[Splat], out: &mut TileOut) {
     let (width, height, background) = (out.width, out.height, out.background);
     let xs = tile_columns(tx);
     let cols = (width - tx * TILE).min(TILE) as usize;
     let rows = (height - ty * TILE).min(TILE) as usize;
+    // Per vector `v` (row `v % 16`, columns `8·(v / 16)..`): transmittance, colour, depth, the entry count
+    // as f32 (exact below 2^24, so every per-lane select stays in one vector type), and all-ones lanes
+    // while a pixel still composites (zero once it stopped or lies outside the image).
     let mut t = [f32x8::ONE; TILE_VECS];
     let mut rgb = [[f32x8::ZERO; TILE_VECS]; 3];
     let mut dep = [f32x8::ZERO; TILE_VECS];
-    // Entry counts as f32 (exact below 2^24), so every per-lane select stays in one vector type.
     let mut n_contrib = [f32x8::ZERO; TILE_VECS];
-    // All-ones lanes while a pixel still composites; zero once it stopped or lies outside the image.
     let mut alive = [f32x8::ZERO; TILE_VECS];
-    for r in 0..rows {
-        for h in 0..ROW_VECS {
+    // Vectors with a live lane.
+    let mut live = 0u32;
+    for v in 0..TILE_VECS {
+        let (r, h) = vector_row_half(v);
+        if r < rows && 8 * h < cols {
             let inside: [f32; 8] = std::array::from_fn(|l| if 8 * h + l < cols { 1.0 } else { 0.0 });
-            alive[r * ROW_VECS + h] = f32x8::from(inside).simd_gt(f32x8::ZERO);
+            alive[v] = f32x8::from(inside).simd_gt(f32x8::ZERO);
+            live |= 1 << v;
         }
     }
     let t_min = f32x8::splat(T_MIN);
+    let mut params = ChunkParams::new();
+    let mut cover = [0u64; TILE_VECS];
 
-    for (j, &id) in ids.iter().enumerate() {
-        if j % 16 == 0 && !alive.iter().fold(f32x8::ZERO, |acc, &a| acc | a).any() {
+    // Entries are taken a chunk at a time; each vector walks the chunk's entries that reach it, front to
+    // back, until its last lane stops. Each pixel sees the same operations in the same order as a plain
+    // per-pixel loop over the list would do.
+    for j0 in (0..ids.len()).step_by(CHUNK) {
+        if live == 0 {
             break;
         }
-        let s = &splats[id as usize];
-        let (r0, r1) = splat_rows(s, ty);
-        let [mx, my] = s.mean2d;
-        let color = s.color.map(f32x8::splat);
-        let z = f32x8::splat(s.depth);
-        let entry = f32x8::splat((j + 1) as f32);
-        for r in r0..r1 {
-            let dy = f32x8::splat((ty * TILE) as f32 + r as f32 + 0.5 - my);
-            for (h, x) in xs.iter().enumerate() {
-                let k = r * ROW_VECS + h;
-                let (_, _, alpha, counts) = splat_alpha_x8(s, *x - f32x8::splat(mx), dy);
-                let next_t = t[k] * (f32x8::ONE - alpha);
-                let ok = alive[k] & counts;
+        let j1 = (j0 + CHUNK).min(ids.len());
+        params.gather(&ids[j0..j1], splats);
+        transpose_masks(&masks[j0..j1], live, &mut cover);
+        let mut todo = live;
+        while todo != 0 {
+            let v = todo.trailing_zeros() as usize;
+            todo &= todo - 1;
+            let mut entries = cover[v];
+            if entries == 0 {
+                continue;
+            }
+            let (r, h) = vector_row_half(v);
+            let x = xs[h];
+            let y = (ty * TILE) as f32 + r as f32 + 0.5;
+            let (mut tv, mut rv, mut gv, mut bv, mut dv, mut nv, mut av) =
+                (t[v], rgb[0][v], rgb[1][v], rgb[2][v], dep[v], n_contrib[v], alive[v]);
+            while entries != 0 {
+                let e = entries.trailing_zeros() as usize;
+                entries &= entries - 1;
+                let dx = x - f32x8::splat(params.mx[e]);
+                let dy = f32x8::splat(y - params.my[e]);
+                let (_, _, alpha, counts) = chunk_alpha_x8(&params, e, dx, dy);
+                let next_t = tv * (f32x8::ONE - alpha);
+                let ok = av & counts;
                 let stop = ok & next_t.simd_lt(t_min);
                 let contrib = ok & !stop;
-                let w = (alpha * t[k]) & contrib;
-                for ch in 0..3 {
-                    rgb[ch][k] += w * color[ch];
+                let w = (alpha * tv) & contrib;
+                rv += w * f32x8::splat(params.color[0][e]);
+                gv += w * f32x8::splat(params.color[1][e]);
+                bv += w * f32x8::splat(params.color[2][e]);
+                dv += w * f32x8::splat(params.depth[e]);
+                tv = contrib.select(next_t, tv);
+                nv = contrib.select(f32x8::splat((j0 + e + 1) as f32), nv);
+                av &= !stop;
+                if stop.any() && !av.any() {
+                    live &= !(1 << v);
+                    break;
                 }
-                dep[k] += w * z;
-                t[k] = contrib.select(next_t, t[k]);
-                n_contrib[k] = contrib.select(entry, n_contrib[k]);
-                alive[k] &= !stop;
             }
+            (t[v], rgb[0][v], rgb[1][v], rgb[2][v], dep[v], n_contrib[v], alive[v]) = (tv, rv, gv, bv, dv, nv, av);
         }
     }
 
     for r in 0..rows {
-        let row = |v: &[f32x8; TILE_VECS]| -> [f32; TS] {
+        let row = |a: &[f32x8; TILE_VECS]| -> [f32; TS] {
             let mut out = [0.0; TS];
             for h in 0..ROW_VECS {
-                out[8 * h..8 * h + 8].copy_from_slice(&v[r * ROW_VECS + h].to_array());
+                out[8 * h..8 * h + 8].copy_from_slice(&a[h * TS + r].to_array());
             }
             out
         };
@@ -184,7 +289,7 @@ pub fn rasterize(splats: &[Splat], bins: &TileBins, camera: &Camera, background:
             let mut tile_out = TileOut { width, height, background, color, depth, occupancy, final_t, n_contrib };
             for tx in 0..bins.tiles_x {
                 let t = (ty * bins.tiles_x + tx) as usize;
-                rasterize_tile(tx, ty, bins.tile(t), splats, &mut tile_out);
+                rasterize_tile(tx, ty, bins.tile(t), bins.tile_masks(t), splats, &mut tile_out);
             }
         });
     out

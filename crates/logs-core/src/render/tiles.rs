@@ -1,13 +1,24 @@
-//! Stage 2 of rendering: bin splats into 16×16 tiles, each tile's list sorted front to back.
+//! Stage 2 of rendering: bin splats into 16×16 tiles, each tile's list sorted front to back, with the part of
+//! the tile each entry can reach.
 //!
-//! Contract: `offsets[t]..offsets[t+1]` indexes `ids`, the splats whose tile range covers tile `t`
-//! (row-major tiles), in increasing `(depth, index)` order — a total order, so the lists do not depend on the
-//! thread count. Done as one parallel depth sort of the visible splats followed by a counting sort into tiles,
-//! which keeps each bucket in depth order without per-tile sorts.
+//! Contract: `offsets[t]..offsets[t+1]` indexes `ids` and `masks`. `ids` are the splats that can reach
+//! `α ≥ 1/255` at a pixel centre of tile `t` (row-major tiles), in increasing `(depth, index)` order — a total
+//! order, so the lists do not depend on the thread count. `masks` says where in the tile: bit `16·h + r` is set
+//! when the splat may reach `α ≥ 1/255` on the pixel centres of row `r`, columns `8h..8h+8` (one eight-lane
+//! vector of the rasterizer) inside the image. Both are conservative and exact up to a margin: a splat is left
+//! out of a tile, or a bit cleared, only where the rasterizer's own f32 evaluation of `α` stays below 1/255
+//! (the ellipse `qᵀ conic q ≤ 2 ln(255·opacity)`, widened for rounding, intersected with each row's pixel
+//! centres — the "exact ellipse–tile overlap" of gsplat / StopThePop rather than the bounding box), so
+//! dropping them changes no pixel.
+//!
+//! Done as a radix sort of the visible splats by depth (stable, so ties keep index order), then per tile row
+//! (in parallel) the splats whose bounding box reaches it, in depth order, tested against each tile of the
+//! row and counting-sorted into the tiles.
 
 use rayon::prelude::*;
+use wide::f32x8;
 
-use super::project::{Splat, TILE};
+use super::project::{Splat, ALPHA_MIN, TILE};
 use crate::camera::Camera;
 
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -18,6 +29,9 @@ pub struct TileBins {
     pub offsets: Vec<u32>,
     /// Splat indices, tile by tile, front to back.
     pub ids: Vec<u32>,
+    /// Per entry of `ids`: the tile's eight-pixel row segments the splat may reach (bit `16·h + r`: row `r`,
+    /// columns `8h..8h+8`).
+    pub masks: Vec<u32>,
 }
 
 impl TileBins {
@@ -28,40 +42,232 @@ impl TileBins {
     pub fn tile(&self, t: usize) -> &[u32] {
         &self.ids[self.offsets[t] as usize..self.offsets[t + 1] as usize]
     }
+
+    /// The row-segment masks of tile `t`'s entries (aligned with [`TileBins::tile`]).
+    pub fn tile_masks(&self, t: usize) -> &[u32] {
+        &self.masks[self.offsets[t] as usize..self.offsets[t + 1] as usize]
+    }
+}
+
+/// A depth as a `u32` whose unsigned order is the float order (negative depths included).
+#[inline]
+fn depth_key(z: f32) -> u32 {
+    let bits = z.to_bits();
+    if bits >> 31 == 1 {
+        !bits
+    } else {
+        bits | 0x8000_0000
+    }
+}
+
+/// The visible splats in increasing `(depth, index)` order: LSD radix sort (three 11-bit passes), stable.
+fn depth_order(splats: &[Splat]) -> Vec<u32> {
+    let mut keys: Vec<(u32, u32)> = (0..splats.len() as u32)
+        .filter(|&i| splats[i as usize].is_visible())
+        .map(|i| (depth_key(splats[i as usize].depth), i))
+        .collect();
+    let mut other = vec![(0u32, 0u32); keys.len()];
+    for pass in 0..3 {
+        let shift = 11 * pass;
+        let mut counts = [0u32; 2048];
+        for &(k, _) in &keys {
+            counts[((k >> shift) & 2047) as usize] += 1;
+        }
+        let mut sum = 0;
+        for c in counts.iter_mut() {
+            let n = *c;
+            *c = sum;
+            sum += n;
+        }
+        for &(k, i) in &keys {
+            let slot = &mut counts[((k >> shift) & 2047) as usize];
+            other[*slot as usize] = (k, i);
+            *slot += 1;
+        }
+        std::mem::swap(&mut keys, &mut other);
+    }
+    keys.into_iter().map(|(_, i)| i).collect()
+}
+
+/// What the tile test needs of a splat (relative to its mean): the ellipse `a dx² + 2b dx dy + c dy² ≤ L'`
+/// row by row, `dx ∈ −(b/a)·dy ± √(a·L' − det·dy²)/a`, with `det = ac − b²` and `L'` the level of
+/// `α = 1/255` widened by the rasterizer's worst f32 rounding.
+#[derive(Clone, Copy)]
+pub(crate) struct Footprint {
+    mean: [f32; 2],
+    inv_a: f32,
+    b_over_a: f32,
+    a_level: f32,
+    det: f32,
+}
+
+impl Footprint {
+    pub(crate) fn new(s: &Splat) -> Self {
+        let [a, b, c] = s.conic.map(|v| v as f64);
+        // α = opacity·exp(−q/2) ≥ 1/255  ⇔  q ≤ 2 ln(255·opacity).
+        let level = 2.0 * (s.opacity as f64 / ALPHA_MIN as f64).ln();
+        // The rasterizer evaluates q in f32 on terms bounded by `scale` over any tile the bounding box
+        // reaches (|dx| ≤ extent_x + 16, |dy| ≤ extent_y + 16); a few roundings of them and the relative
+        // error of its exp (< 1e-6) stay far inside this margin.
+        let (xm, ym) = (s.extent[0] as f64 + 16.0, s.extent[1] as f64 + 16.0);
+        let scale = (a + b.abs()) * xm * xm + (c + b.abs()) * ym * ym;
+        let level = level * (1.0 + 1e-4) + 1e-4 + 1e-6 * scale;
+        // Products of f32 values are exact in f64: `det` is the exact determinant, rounded down.
+        let det = ((a * c - b * b) * (1.0 - 1e-6)).max(0.0);
+        Self {
+            mean: s.mean2d,
+            inv_a: (1.0 / a) as f32,
+            b_over_a: (b / a) as f32,
+            a_level: (a * level * (1.0 + 1e-6)) as f32,
+            det: det as f32,
+        }
+    }
+
+    /// The pixel-centre x range `[lo, hi]` (widened for rounding) of each of the 16 rows of tile row `ty`
+    /// where the splat may reach `α ≥ 1/255`; empty (`lo > hi`) on rows it misses and on the `rows_in`.. rows
+    /// below the image.
+    #[inline]
+    pub(crate) fn row_spans(&self, ty: u32, rows_in: u32) -> RowSpans {
+        let [mx, my] = self.mean;
+        let top = (ty * TILE) as f32 + 0.5 - my;
+        let (mut lo, mut hi) = ([f32x8::ZERO; 2], [f32x8::ZERO; 2]);
+        for half_rows in 0..2 {
+            let r = f32x8::from(std::array::from_fn::<f32, 8, _>(|l| (8 * half_rows + l) as f32));
+            let dy = f32x8::splat(top) + r;
+            let disc = f32x8::splat(self.a_level) - f32x8::splat(self.det) * dy * dy;
+            let valid = disc.simd_ge(f32x8::ZERO) & r.simd_lt(f32x8::splat(rows_in as f32));
+            let hw = disc.fast_max(f32x8::ZERO).sqrt() * f32x8::splat(self.inv_a);
+            let centre = f32x8::splat(mx) - f32x8::splat(self.b_over_a) * dy;
+            let margin = f32x8::splat(0.01) + f32x8::splat(1e-5) * (centre.abs() + hw);
+            lo[half_rows] = valid.select(centre - hw - margin, f32x8::splat(f32::INFINITY));
+            hi[half_rows] = valid.select(centre + hw + margin, f32x8::splat(f32::NEG_INFINITY));
+        }
+        RowSpans { lo, hi }
+    }
+}
+
+/// Per-row pixel-centre x ranges of a splat over one tile row (rows 0–7, 8–15).
+pub(crate) struct RowSpans {
+    lo: [f32x8; 2],
+    hi: [f32x8; 2],
+}
+
+impl RowSpans {
+    /// The row segments of a tile the spans reach (see [`TileBins::masks`]), given the pixel-centre x of
+    /// the first and last column of each of its two segments ([`segment_bounds`]).
+    #[inline(always)]
+    pub(crate) fn tile_mask(&self, bounds: &[[f32; 2]; 2]) -> u32 {
+        let mut mask = 0;
+        for (h, [x0, x1]) in bounds.iter().enumerate() {
+            let (x0, x1) = (f32x8::splat(*x0), f32x8::splat(*x1));
+            for half_rows in 0..2 {
+                let hit = self.lo[half_rows].simd_le(x1) & self.hi[half_rows].simd_ge(x0);
+                mask |= hit.to_bitmask() << (16 * h + 8 * half_rows);
+            }
+        }
+        mask
+    }
+}
+
+/// Per tile column: the pixel-centre x of the first and last column inside the image of its two eight-pixel
+/// segments (`[+∞, −∞]` for a segment outside the image, which no span reaches).
+pub(crate) fn segment_bounds(camera: &Camera) -> Vec<[[f32; 2]; 2]> {
+    (0..camera.width.div_ceil(TILE))
+        .map(|tx| {
+            let cols = (camera.width - tx * TILE).min(TILE);
+            let left = (tx * TILE) as f32 + 0.5;
+            std::array::from_fn(|h| {
+                let h = h as u32;
+                if 8 * h < cols {
+                    [left + (8 * h) as f32, left + ((8 * h + 8).min(cols) - 1) as f32]
+                } else {
+                    [f32::INFINITY, f32::NEG_INFINITY]
+                }
+            })
+        })
+        .collect()
 }
 
 pub fn bin(splats: &[Splat], camera: &Camera) -> TileBins {
     let tiles_x = camera.width.div_ceil(TILE);
     let tiles_y = camera.height.div_ceil(TILE);
     let num_tiles = (tiles_x * tiles_y) as usize;
+    let order = depth_order(splats);
+    let bounds = segment_bounds(camera);
+    let footprints: Vec<Footprint> =
+        order.par_iter().with_min_len(4096).map(|&i| Footprint::new(&splats[i as usize])).collect();
 
-    let mut order: Vec<u32> = (0..splats.len() as u32).filter(|&i| splats[i as usize].is_visible()).collect();
-    order.par_sort_unstable_by(|&a, &b| splats[a as usize].depth.total_cmp(&splats[b as usize].depth).then(a.cmp(&b)));
-
-    let mut counts = vec![0u32; num_tiles + 1];
+    // Positions in `order` of the splats whose bounding box reaches each tile row (CSR, depth order).
+    let mut row_start = vec![0u32; tiles_y as usize + 1];
     for &i in &order {
-        let [x0, y0, x1, y1] = splats[i as usize].tiles;
+        let [_, y0, _, y1] = splats[i as usize].tiles;
         for ty in y0..y1 {
-            for tx in x0..x1 {
-                counts[(ty * tiles_x + tx) as usize + 1] += 1;
-            }
+            row_start[ty as usize + 1] += 1;
         }
     }
-    for t in 0..num_tiles {
-        counts[t + 1] += counts[t];
+    for ty in 0..tiles_y as usize {
+        row_start[ty + 1] += row_start[ty];
     }
-    let offsets = counts;
-    let mut cursor = offsets.clone();
-    let mut ids = vec![0u32; offsets[num_tiles] as usize];
-    for &i in &order {
-        let [x0, y0, x1, y1] = splats[i as usize].tiles;
+    let mut row_items = vec![0u32; row_start[tiles_y as usize] as usize];
+    let mut cursor = row_start.clone();
+    for (p, &i) in order.iter().enumerate() {
+        let [_, y0, _, y1] = splats[i as usize].tiles;
         for ty in y0..y1 {
-            for tx in x0..x1 {
-                let slot = &mut cursor[(ty * tiles_x + tx) as usize];
-                ids[*slot as usize] = i;
+            row_items[cursor[ty as usize] as usize] = p as u32;
+            cursor[ty as usize] += 1;
+        }
+    }
+
+    // Per tile row: test each splat against the tiles of its bounding box, then counting-sort by column
+    // (stable: depth order within each tile).
+    struct RowBins {
+        counts: Vec<u32>,
+        ids: Vec<u32>,
+        masks: Vec<u32>,
+    }
+    let rows: Vec<RowBins> = (0..tiles_y)
+        .into_par_iter()
+        .map(|ty| {
+            let items = &row_items[row_start[ty as usize] as usize..row_start[ty as usize + 1] as usize];
+            let rows_in = (camera.height - ty * TILE).min(TILE);
+            let mut hits: Vec<(u32, u32, u32)> = Vec::with_capacity(2 * items.len());
+            let mut counts = vec![0u32; tiles_x as usize + 1];
+            for &p in items {
+                let id = order[p as usize];
+                let [x0, _, x1, _] = splats[id as usize].tiles;
+                let spans = footprints[p as usize].row_spans(ty, rows_in);
+                for tx in x0..x1 {
+                    let mask = spans.tile_mask(&bounds[tx as usize]);
+                    if mask != 0 {
+                        hits.push((tx, id, mask));
+                        counts[tx as usize + 1] += 1;
+                    }
+                }
+            }
+            for tx in 0..tiles_x as usize {
+                counts[tx + 1] += counts[tx];
+            }
+            let mut cursor = counts.clone();
+            let (mut ids, mut masks) = (vec![0u32; hits.len()], vec![0u32; hits.len()]);
+            for &(tx, id, mask) in &hits {
+                let slot = &mut cursor[tx as usize];
+                ids[*slot as usize] = id;
+                masks[*slot as usize] = mask;
                 *slot += 1;
             }
-        }
+            RowBins { counts, ids, masks }
+        })
+        .collect();
+
+    let mut offsets = Vec::with_capacity(num_tiles + 1);
+    let total: usize = rows.iter().map(|r| r.ids.len()).sum();
+    let (mut ids, mut masks) = (Vec::with_capacity(total), Vec::with_capacity(total));
+    for row in &rows {
+        let base = ids.len() as u32;
+        offsets.extend(row.counts[..tiles_x as usize].iter().map(|&c| base + c));
+        ids.extend_from_slice(&row.ids);
+        masks.extend_from_slice(&row.masks);
     }
-    TileBins { tiles_x, tiles_y, offsets, ids }
+    offsets.push(ids.len() as u32);
+    TileBins { tiles_x, tiles_y, offsets, ids, masks }
 }
