@@ -4,17 +4,26 @@
 //! Contract: the vector-Jacobian product of [`crate::render::rasterize`] at the state it left, treating the
 //! tile lists, the skip decisions (`α < 1/255`, `power > 0`) and the early stop as fixed (they are piecewise
 //! constant). Unlike the reference 3DGS code, the gradient through `min(0.99, ·)` is zero where the clamp is
-//! active. Walks each pixel's list back to front, recovering `T_i = T_{i+1} / (1 − α_i)` and the colour
-//! behind each splat as 3DGS does; occupancy is the channel whose colour is 1 and depth the channel whose
-//! colour is `z`.
+//! active. Occupancy is the channel whose colour is 1 and depth the channel whose colour is `z`.
 //!
-//! Per-entry sums go to a buffer aligned with the tile lists and are then added per splat in tile order, so
-//! the result does not depend on the thread count.
+//! Per pixel, back to front from its last contributor, with `v` the pixel's cotangent over the five channels
+//! and `dot_i = v·(c_i, z_i, 1)`: `T_i = T_{i+1} / (1 − α_i)` (from `T_final`, as 3DGS), and the cotangent-
+//! weighted colour behind entry `i`, `Q_i = Σ_{k>i} α_k T_k dot_k + T_final·(v·background)`, one running
+//! sum per pixel. Then `∂L/∂α_i = T_i·dot_i − Q_i/(1 − α_i)`; with `e = G·∂L/∂α` the conic and mean
+//! gradients follow from the per-entry moments `Σe, Σe·dx, Σe·dy, Σe·dx², Σe·dx·dy, Σe·dy²`
+//! (`∂L/∂mean = opacity·[a b; b c]·(Σe·dx, Σe·dy)`, `∂L/∂(a, b, c) = −opacity·(½Σe·dx², Σe·dx·dy, ½Σe·dy²)`,
+//! `∂L/∂opacity = Σe`) and the colour and depth gradients are `Σ α T v_channel`.
+//!
+//! Layout for speed: tiles run in parallel; in a tile, entries are walked back to front, each over the
+//! eight-pixel vectors of its row-segment mask that composited it (lanes up to each pixel's `n_contrib`),
+//! with per-pixel state (`T`, `Q`) in the tile's vectors and the entry's sums in registers. Per-entry sums go
+//! to a buffer aligned with the tile lists and are then added per splat in tile order, in parallel over the
+//! splats, so the result does not depend on the thread count.
 
 use rayon::prelude::*;
 
-use crate::render::project::{Splat, ALPHA_MAX, TILE};
-use crate::render::rasterize::{splat_alpha_x8, splat_rows, tile_columns, ROW_VECS, TILE_PIXELS, TILE_VECS};
+use crate::render::project::{ALPHA_MAX, TILE};
+use crate::render::rasterize::{splat_alpha_x8, tile_columns, vector_row_half, TILE_VECS};
 use crate::render::RenderState;
 use wide::f32x8;
 
@@ -44,105 +53,143 @@ pub struct SplatGrads {
 /// Per list entry: `[v_mx, v_my, v_a, v_b, v_c, v_opacity, v_r, v_g, v_b, v_z]`.
 type EntryGrad = [f32; 10];
 
-fn backward_tile(tx: u32, ty: u32, ids: &[u32], state: &RenderState, cot: &ImageCotangents, out: &mut [EntryGrad]) {
+/// One tile's backward; `DEPTH` / `OCCUPANCY`: whether those cotangents are given (else they are zero and
+/// their terms are skipped).
+fn backward_tile<const DEPTH: bool, const OCCUPANCY: bool>(
+    tx: u32,
+    ty: u32,
+    t: usize,
+    state: &RenderState,
+    cot: &ImageCotangents,
+    out: &mut [EntryGrad],
+) {
+    let bins = &state.bins;
+    let (ids, masks) = (bins.tile(t), bins.tile_masks(t));
     let width = state.camera.width as usize;
     let cols = (state.camera.width - tx * TILE).min(TILE) as usize;
     let rows = (state.camera.height - ty * TILE).min(TILE) as usize;
     let bg = state.settings.background;
     let xs = tile_columns(tx);
 
-    // Per pixel, as 32 eight-lane vectors: cotangents (r, g, b, depth, occupancy), T_final, n_contrib.
-    let mut v = [[0.0f32; TILE_PIXELS]; 5];
-    let mut final_t = [1.0f32; TILE_PIXELS];
-    let mut n_contrib = [0.0f32; TILE_PIXELS];
-    let mut row_max = [0u32; TS];
-    for r in 0..rows {
-        for c in 0..cols {
-            let p = r * TS + c;
-            let o = (ty * TILE) as usize * width + r * width + (tx * TILE) as usize + c;
-            for (ch, v_ch) in v.iter_mut().take(3).enumerate() {
-                v_ch[p] = cot.v_color[3 * o + ch];
+    // Per vector (row v % 16, columns 8·(v / 16)..): cotangents (r, g, b, depth, occupancy), n_contrib, and
+    // the state T, Q; pixels outside the image keep zero cotangents and n_contrib 0.
+    let mut v = [[f32x8::ZERO; TILE_VECS]; 5];
+    let mut n_contrib = [f32x8::ZERO; TILE_VECS];
+    let mut t_state = [f32x8::ZERO; TILE_VECS];
+    let mut q_state = [f32x8::ZERO; TILE_VECS];
+    // Vectors by their largest n_contrib, to switch them on as the walk reaches their last contributor.
+    let mut by_last: [(u32, u32); TILE_VECS] = [(0, 0); TILE_VECS];
+    for k in 0..TILE_VECS {
+        let (r, h) = vector_row_half(k);
+        let (mut lanes, mut ft, mut nc) = ([[0f32; 8]; 5], [1f32; 8], [0f32; 8]);
+        let mut last = 0;
+        if r < rows {
+            for l in 0..8 {
+                let c = 8 * h + l;
+                if c >= cols {
+                    continue;
+                }
+                let o = (ty as usize * TS + r) * width + tx as usize * TS + c;
+                for ch in 0..3 {
+                    lanes[ch][l] = cot.v_color[3 * o + ch];
+                }
+                if DEPTH {
+                    lanes[3][l] = cot.v_depth.map_or(0.0, |d| d[o]);
+                }
+                if OCCUPANCY {
+                    lanes[4][l] = cot.v_occupancy.map_or(0.0, |d| d[o]);
+                }
+                ft[l] = state.final_t[o];
+                nc[l] = state.n_contrib[o] as f32;
+                last = last.max(state.n_contrib[o]);
             }
-            v[3][p] = cot.v_depth.map_or(0.0, |d| d[o]);
-            v[4][p] = cot.v_occupancy.map_or(0.0, |d| d[o]);
-            final_t[p] = state.final_t[o];
-            n_contrib[p] = state.n_contrib[o] as f32;
-            row_max[r] = row_max[r].max(state.n_contrib[o]);
         }
+        for ch in 0..5 {
+            v[ch][k] = f32x8::from(lanes[ch]);
+        }
+        n_contrib[k] = f32x8::from(nc);
+        t_state[k] = f32x8::from(ft);
+        let bg_dot = f32x8::splat(bg[0]) * v[0][k] + f32x8::splat(bg[1]) * v[1][k] + f32x8::splat(bg[2]) * v[2][k];
+        q_state[k] = t_state[k] * bg_dot;
+        by_last[k] = (last, k as u32);
     }
-    let vecs = |a: &[f32; TILE_PIXELS]| -> [f32x8; TILE_VECS] {
-        std::array::from_fn(|k| f32x8::from(<[f32; 8]>::try_from(&a[8 * k..8 * k + 8]).unwrap()))
-    };
-    let v = [vecs(&v[0]), vecs(&v[1]), vecs(&v[2]), vecs(&v[3]), vecs(&v[4])];
-    let final_t = vecs(&final_t);
-    let n_contrib = vecs(&n_contrib);
-    let bg_dot: [f32x8; TILE_VECS] = std::array::from_fn(|k| {
-        f32x8::splat(bg[0]) * v[0][k] + f32x8::splat(bg[1]) * v[1][k] + f32x8::splat(bg[2]) * v[2][k]
-    });
-    let mut t = final_t;
-    let mut acc = [[f32x8::ZERO; TILE_VECS]; 5];
-    let mut last_c = [[f32x8::ZERO; TILE_VECS]; 5];
-    let mut last_alpha = [f32x8::ZERO; TILE_VECS];
+    by_last.sort_unstable_by(|a, b| b.cmp(a));
+    let max_n = by_last[0].0 as usize;
+    out[max_n..].fill([0.0; 10]);
     let alpha_max = f32x8::splat(ALPHA_MAX);
-    let half = f32x8::splat(0.5);
 
-    let max_n = row_max.iter().copied().max().unwrap_or(0) as usize;
+    let (mut active, mut next) = (0u32, 0);
     for j in (0..max_n).rev() {
-        let s: &Splat = &state.splats[ids[j] as usize];
-        let (r0, r1) = splat_rows(s, ty);
-        let [mx, my] = s.mean2d;
-        let [ca, cb, cc] = s.conic.map(f32x8::splat);
-        let opacity = f32x8::splat(s.opacity);
-        let c = [s.color[0], s.color[1], s.color[2], s.depth, 1.0].map(f32x8::splat);
-        let entry = f32x8::splat(j as f32);
-        // Lane-wise partial sums, reduced in a fixed order at the end.
-        let mut sum = [f32x8::ZERO; 10];
-        for r in r0..r1 {
-            if j as u32 >= row_max[r] {
-                continue;
-            }
-            let dy = f32x8::splat((ty * TILE) as f32 + r as f32 + 0.5 - my);
-            for (h, x) in xs.iter().enumerate() {
-                let k = r * ROW_VECS + h;
-                let dx = *x - f32x8::splat(mx);
-                let (g, raw, alpha, counts) = splat_alpha_x8(s, dx, dy);
-                let ok = counts & entry.simd_lt(n_contrib[k]);
-                let one_minus = f32x8::ONE - alpha;
-                let t_here = t[k] / one_minus;
-                let w = alpha * t_here;
-                let la = last_alpha[k];
-                let mut dl_dalpha = f32x8::ZERO;
-                let mut acc_new = [f32x8::ZERO; 5];
-                for ch in 0..5 {
-                    acc_new[ch] = la * last_c[ch][k] + (f32x8::ONE - la) * acc[ch][k];
-                    dl_dalpha += (c[ch] - acc_new[ch]) * v[ch][k];
-                }
-                dl_dalpha = dl_dalpha * t_here - final_t[k] / one_minus * bg_dot[k];
-                // The clamp at 0.99 has zero derivative where it is active; masked lanes become exact zeros.
-                let dl_dalpha = dl_dalpha & (ok & raw.simd_le(alpha_max));
-                let dl_dg = opacity * dl_dalpha;
-                let (gdx, gdy) = (g * dx, g * dy);
-                let dg_ddx = -(gdx * ca) - gdy * cb;
-                let dg_ddy = -(gdy * cc) - gdx * cb;
-                sum[0] -= dl_dg * dg_ddx;
-                sum[1] -= dl_dg * dg_ddy;
-                sum[2] -= half * gdx * dx * dl_dg;
-                sum[3] -= gdx * dy * dl_dg;
-                sum[4] -= half * gdy * dy * dl_dg;
-                sum[5] += g * dl_dalpha;
-                let mw = w & ok;
-                for ch in 0..4 {
-                    sum[6 + ch] += mw * v[ch][k];
-                }
-                t[k] = ok.select(t_here, t[k]);
-                for ch in 0..5 {
-                    acc[ch][k] = ok.select(acc_new[ch], acc[ch][k]);
-                    last_c[ch][k] = ok.select(c[ch], last_c[ch][k]);
-                }
-                last_alpha[k] = ok.select(alpha, la);
-            }
+        while next < TILE_VECS && by_last[next].0 as usize > j {
+            active |= 1 << by_last[next].1;
+            next += 1;
         }
-        out[j] = sum.map(|lanes| lanes.reduce_add());
+        let mut todo = masks[j] & active;
+        if todo == 0 {
+            out[j] = [0.0; 10];
+            continue;
+        }
+        let s = &state.splats[ids[j] as usize];
+        let [mx, my] = s.mean2d;
+        let c = [s.color[0], s.color[1], s.color[2], s.depth].map(f32x8::splat);
+        let entry = f32x8::splat(j as f32);
+        // Lane-wise sums, reduced in a fixed order at the end: the moments Σe, Σe·dx, Σe·dy, Σe·dx², Σe·dx·dy,
+        // Σe·dy², then Σ α T v_channel for r, g, b, depth.
+        let mut sum = [f32x8::ZERO; 10];
+        while todo != 0 {
+            let k = todo.trailing_zeros() as usize;
+            todo &= todo - 1;
+            let (r, h) = vector_row_half(k);
+            let dx = xs[h] - f32x8::splat(mx);
+            let dy = f32x8::splat((ty * TILE) as f32 + r as f32 + 0.5 - my);
+            let (g, raw, alpha, counts) = splat_alpha_x8(s, dx, dy);
+            let ok = counts & entry.simd_lt(n_contrib[k]);
+            let inv = f32x8::ONE / (f32x8::ONE - alpha);
+            let t_here = t_state[k] * inv;
+            let w = alpha * t_here;
+            let mut dot = v[0][k] * c[0] + v[1][k] * c[1] + v[2][k] * c[2];
+            if DEPTH {
+                dot += v[3][k] * c[3];
+            }
+            if OCCUPANCY {
+                dot += v[4][k];
+            }
+            let q = q_state[k];
+            // The clamp at 0.99 has zero derivative where it is active; masked lanes become exact zeros.
+            let dl_dalpha = (t_here * dot - q * inv) & (ok & raw.simd_le(alpha_max));
+            let e = g * dl_dalpha;
+            let (edx, edy) = (e * dx, e * dy);
+            sum[0] += e;
+            sum[1] += edx;
+            sum[2] += edy;
+            sum[3] += edx * dx;
+            sum[4] += edx * dy;
+            sum[5] += edy * dy;
+            let mw = w & ok;
+            for ch in 0..3 {
+                sum[6 + ch] += mw * v[ch][k];
+            }
+            if DEPTH {
+                sum[9] += mw * v[3][k];
+            }
+            q_state[k] = ok.select(q + w * dot, q);
+            t_state[k] = ok.select(t_here, t_state[k]);
+        }
+        let m = sum.map(|lanes| lanes.reduce_add());
+        let [a, b, cc] = s.conic;
+        let op = s.opacity;
+        out[j] = [
+            op * (a * m[1] + b * m[2]),
+            op * (b * m[1] + cc * m[2]),
+            -(op * 0.5 * m[3]),
+            -(op * m[4]),
+            -(op * 0.5 * m[5]),
+            m[0],
+            m[6],
+            m[7],
+            m[8],
+            m[9],
+        ];
     }
 }
 
@@ -157,12 +204,32 @@ pub fn rasterize_backward(state: &RenderState, cot: &ImageCotangents) -> SplatGr
         per_tile.push(head);
         rest = tail;
     }
+    let (depth, occupancy) = (cot.v_depth.is_some(), cot.v_occupancy.is_some());
     per_tile.into_par_iter().enumerate().for_each(|(t, out)| {
         let (tx, ty) = (t as u32 % bins.tiles_x, t as u32 / bins.tiles_x);
-        backward_tile(tx, ty, bins.tile(t), state, cot, out);
+        match (depth, occupancy) {
+            (false, false) => backward_tile::<false, false>(tx, ty, t, state, cot, out),
+            (true, false) => backward_tile::<true, false>(tx, ty, t, state, cot, out),
+            (false, true) => backward_tile::<false, true>(tx, ty, t, state, cot, out),
+            (true, true) => backward_tile::<true, true>(tx, ty, t, state, cot, out),
+        }
     });
 
+    // Each splat's entries, in tile order (a counting sort of the entries by splat).
     let n = state.splats.len();
+    let mut start = vec![0u32; n + 1];
+    for &id in &bins.ids {
+        start[id as usize + 1] += 1;
+    }
+    for i in 0..n {
+        start[i + 1] += start[i];
+    }
+    let mut cursor = start.clone();
+    let mut entries = vec![0u32; bins.ids.len()];
+    for (e, &id) in bins.ids.iter().enumerate() {
+        entries[cursor[id as usize] as usize] = e as u32;
+        cursor[id as usize] += 1;
+    }
     let mut grads = SplatGrads {
         v_mean2d: vec![[0.0; 2]; n],
         v_conic: vec![[0.0; 3]; n],
@@ -170,16 +237,31 @@ pub fn rasterize_backward(state: &RenderState, cot: &ImageCotangents) -> SplatGr
         v_color: vec![[0.0; 3]; n],
         v_depth: vec![0.0; n],
     };
-    for (&id, e) in bins.ids.iter().zip(&entry_grads) {
-        let i = id as usize;
-        grads.v_mean2d[i][0] += e[0];
-        grads.v_mean2d[i][1] += e[1];
-        for k in 0..3 {
-            grads.v_conic[i][k] += e[2 + k];
-            grads.v_color[i][k] += e[6 + k];
-        }
-        grads.v_opacity[i] += e[5];
-        grads.v_depth[i] += e[9];
-    }
+    const CHUNK: usize = 4096;
+    grads
+        .v_mean2d
+        .par_chunks_mut(CHUNK)
+        .zip(grads.v_conic.par_chunks_mut(CHUNK))
+        .zip(grads.v_opacity.par_chunks_mut(CHUNK))
+        .zip(grads.v_color.par_chunks_mut(CHUNK))
+        .zip(grads.v_depth.par_chunks_mut(CHUNK))
+        .enumerate()
+        .for_each(|(chunk, ((((v_mean2d, v_conic), v_opacity), v_color), v_depth))| {
+            for j in 0..v_mean2d.len() {
+                let i = chunk * CHUNK + j;
+                let mut acc = [0.0f32; 10];
+                for &e in &entries[start[i] as usize..start[i + 1] as usize] {
+                    let g = &entry_grads[e as usize];
+                    for k in 0..10 {
+                        acc[k] += g[k];
+                    }
+                }
+                v_mean2d[j] = [acc[0], acc[1]];
+                v_conic[j] = [acc[2], acc[3], acc[4]];
+                v_opacity[j] = acc[5];
+                v_color[j] = [acc[6], acc[7], acc[8]];
+                v_depth[j] = acc[9];
+            }
+        });
     grads
 }
