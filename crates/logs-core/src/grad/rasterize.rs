@@ -117,6 +117,8 @@ fn backward_tile<const DEPTH: bool, const OCCUPANCY: bool>(
     let max_n = by_last[0].0 as usize;
     out[max_n..].fill([0.0; 10]);
     let alpha_max = f32x8::splat(ALPHA_MAX);
+    // Pixel-centre y of each tile row (the forward's arithmetic: `(ty·16 + r) + 0.5`).
+    let row_y: [f32; TS] = std::array::from_fn(|r| (ty * TILE) as f32 + r as f32 + 0.5);
 
     let (mut active, mut next) = (0u32, 0);
     for j in (0..max_n).rev() {
@@ -141,38 +143,38 @@ fn backward_tile<const DEPTH: bool, const OCCUPANCY: bool>(
             todo &= todo - 1;
             let (r, h) = vector_row_half(k);
             let dx = xs[h] - f32x8::splat(mx);
-            let dy = f32x8::splat((ty * TILE) as f32 + r as f32 + 0.5 - my);
+            let dy = f32x8::splat(row_y[r] - my);
             let (g, raw, alpha, counts) = splat_alpha_x8(s, dx, dy);
             let ok = counts & entry.simd_lt(n_contrib[k]);
             let inv = f32x8::ONE / (f32x8::ONE - alpha);
             let t_here = t_state[k] * inv;
             let w = alpha * t_here;
-            let mut dot = v[0][k] * c[0] + v[1][k] * c[1] + v[2][k] * c[2];
+            let mut dot = v[0][k].mul_add(c[0], v[1][k].mul_add(c[1], v[2][k] * c[2]));
             if DEPTH {
-                dot += v[3][k] * c[3];
+                dot = v[3][k].mul_add(c[3], dot);
             }
             if OCCUPANCY {
                 dot += v[4][k];
             }
             let q = q_state[k];
             // The clamp at 0.99 has zero derivative where it is active; masked lanes become exact zeros.
-            let dl_dalpha = (t_here * dot - q * inv) & (ok & raw.simd_le(alpha_max));
+            let dl_dalpha = t_here.mul_sub(dot, q * inv) & (ok & raw.simd_le(alpha_max));
             let e = g * dl_dalpha;
             let (edx, edy) = (e * dx, e * dy);
             sum[0] += e;
             sum[1] += edx;
             sum[2] += edy;
-            sum[3] += edx * dx;
-            sum[4] += edx * dy;
-            sum[5] += edy * dy;
+            sum[3] = edx.mul_add(dx, sum[3]);
+            sum[4] = edx.mul_add(dy, sum[4]);
+            sum[5] = edy.mul_add(dy, sum[5]);
             let mw = w & ok;
             for ch in 0..3 {
-                sum[6 + ch] += mw * v[ch][k];
+                sum[6 + ch] = mw.mul_add(v[ch][k], sum[6 + ch]);
             }
             if DEPTH {
-                sum[9] += mw * v[3][k];
+                sum[9] = mw.mul_add(v[3][k], sum[9]);
             }
-            q_state[k] = ok.select(q + w * dot, q);
+            q_state[k] = ok.select(w.mul_add(dot, q), q);
             t_state[k] = ok.select(t_here, t_state[k]);
         }
         let m = sum.map(|lanes| lanes.reduce_add());
