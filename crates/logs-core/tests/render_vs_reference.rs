@@ -4,6 +4,7 @@
 mod common;
 
 use common::{random_pose, small_camera};
+use logs_core::render::rasterize::splat_alpha;
 use logs_core::render::reference::render_reference;
 use logs_core::render::{render, RenderSettings};
 use logs_core::synthetic::{random_scene, SceneSpec};
@@ -115,17 +116,6 @@ fn render_is_identical_for_any_thread_count() {
     }
 }
 
-/// The rasterizer's own f32 α of splat `s` at pixel centre `(x, y)` (the scalar twin of its SIMD terms), or
-/// `None` where it skips the splat.
-fn fast_alpha(s: &logs_core::render::Splat, x: f32, y: f32) -> Option<f32> {
-    use logs_core::render::project::{ALPHA_MAX, ALPHA_MIN};
-    let (dx, dy) = (x - s.mean2d[0], y - s.mean2d[1]);
-    let [a, b, c] = s.conic;
-    let power = -0.5 * (a * dx * dx + c * dy * dy) - b * dx * dy;
-    let alpha = (s.opacity * logs_core::fastmath::exp_neg(power)).min(ALPHA_MAX);
-    (power <= 0.0 && alpha >= ALPHA_MIN).then_some(alpha)
-}
-
 #[test]
 fn tile_lists_and_masks_cover_every_pixel_a_splat_reaches() {
     // Round, elongated (up to 1000:1), huge and tiny splats, partly off screen, on an odd-sized image.
@@ -162,7 +152,7 @@ fn tile_lists_and_masks_cover_every_pixel_a_splat_reaches() {
                         if px >= camera.width || py >= camera.height {
                             continue;
                         }
-                        if fast_alpha(s, px as f32 + 0.5, py as f32 + 0.5).is_some() {
+                        if splat_alpha(s, px as f32 + 0.5, py as f32 + 0.5).is_some() {
                             reached += 1;
                             let bit = 16 * (col / 8) + r;
                             let mask = entries.get(&(i as u32)).copied().unwrap_or(0);

@@ -21,7 +21,7 @@ use rayon::prelude::*;
 use super::project::{Splat, ALPHA_MAX, ALPHA_MIN, TILE, T_MIN};
 use super::tiles::TileBins;
 use crate::camera::Camera;
-use crate::fastmath::exp_neg_x8;
+use crate::fastmath::{exp_neg, exp_neg_x8};
 use wide::f32x8;
 
 pub(crate) const TILE_PIXELS: usize = (TILE * TILE) as usize;
@@ -78,6 +78,16 @@ pub(crate) fn splat_alpha_x8(s: &Splat, dx: f32x8, dy: f32x8) -> (f32x8, f32x8, 
     let alpha = raw.fast_min(f32x8::splat(ALPHA_MAX));
     let counts = power.simd_le(f32x8::ZERO) & alpha.simd_ge(f32x8::splat(ALPHA_MIN));
     (g, raw, alpha, counts)
+}
+
+/// The scalar twin of [`splat_alpha_x8`]: splat `s`'s α at pixel centre `(x, y)` (the same operations, so
+/// the same bits), or `None` where the rasterizer skips it (`power > 0` or `α < 1/255`).
+pub fn splat_alpha(s: &Splat, x: f32, y: f32) -> Option<f32> {
+    let (dx, dy) = (x - s.mean2d[0], y - s.mean2d[1]);
+    let [a, b, c] = s.conic;
+    let power = -0.5 * (a * dx * dx + c * dy * dy) - b * dx * dy;
+    let alpha = (s.opacity * exp_neg(power)).min(ALPHA_MAX);
+    (power <= 0.0 && alpha >= ALPHA_MIN).then_some(alpha)
 }
 
 struct TileOut<'a> {
@@ -293,4 +303,37 @@ pub fn rasterize(splats: &[Splat], bins: &TileBins, camera: &Camera, background:
             }
         });
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synthetic::Rng;
+
+    #[test]
+    fn splat_alpha_is_the_scalar_twin_of_the_simd_lanes() {
+        let mut rng = Rng::new(5);
+        for _ in 0..20_000 {
+            let a = rng.uniform(1e-4, 3.4) as f32;
+            let c = rng.uniform(1e-4, 3.4) as f32;
+            let b = (rng.uniform(-0.999, 0.999) * (a as f64 * c as f64).sqrt()) as f32;
+            let s = Splat {
+                mean2d: [rng.uniform(-50.0, 700.0) as f32, rng.uniform(-50.0, 500.0) as f32],
+                conic: [a, b, c],
+                opacity: rng.uniform(0.001, 1.0) as f32,
+                ..Default::default()
+            };
+            let x0 = (rng.uniform(0.0, 640.0) as f32).floor() + 0.5;
+            let y = (rng.uniform(0.0, 480.0) as f32).floor() + 0.5;
+            let xs = f32x8::from(std::array::from_fn::<f32, 8, _>(|l| x0 + l as f32));
+            let (_, _, alpha, counts) =
+                splat_alpha_x8(&s, xs - f32x8::splat(s.mean2d[0]), f32x8::splat(y - s.mean2d[1]));
+            let (alpha, counts) = (alpha.to_array(), counts.to_bitmask());
+            for l in 0..8 {
+                let want = splat_alpha(&s, x0 + l as f32, y);
+                let got = (counts >> l & 1 == 1).then_some(alpha[l]);
+                assert_eq!(got.map(f32::to_bits), want.map(f32::to_bits), "{s:?} at ({}, {y})", x0 + l as f32);
+            }
+        }
+    }
 }
