@@ -35,6 +35,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "render": ("logs.render_cli", "map + pose -> PNG (colour, depth or occupancy)"),
     "demo": ("logs.demo", "the whole pipeline on a built-in synthetic scene"),
     "view": ("logs.view", "map + poses -> 3D view in the browser (viser): splats, cameras, errors"),
+    "bench": ("logs.bench", "time rendering, backward passes and refiner iterations (table, JSON)"),
 }
 
 
