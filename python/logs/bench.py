@@ -27,7 +27,6 @@ Contract:
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import statistics
 import time
@@ -39,7 +38,8 @@ import numpy as np
 
 from logs import _core
 from logs.errors import InputError
-from logs.poses import perturb, pose_to_qt, write_text_atomic
+from logs.fileio import RENDER_BYTES_PER_PIXEL, check_memory, check_output_file, write_json
+from logs.geometry import perturb, pose_to_qt
 from logs.render_cli import parse_pose
 
 REFINERS = ("gauss-newton", "adam")
@@ -98,8 +98,7 @@ def _check(args: argparse.Namespace) -> None:
         raise InputError(f"--threads must be at least 1, got {args.threads}")
     if args.runs < 1:
         raise InputError(f"--runs must be at least 1, got {args.runs}")
-    if args.json is not None and not args.json.parent.is_dir():
-        raise FileNotFoundError(f"--json: folder not found: {args.json.parent}")
+    check_memory(args.width * args.height * RENDER_BYTES_PER_PIXEL, f"a {args.width}x{args.height} render")
     if args.ply is not None and not args.ply.is_file():
         raise FileNotFoundError(f"--ply: file not found: {args.ply}")
 
@@ -157,6 +156,8 @@ def _refine_iteration_ms(
 
 def run(args: argparse.Namespace) -> int:
     _check(args)
+    if args.json is not None:
+        check_output_file(args.json, "--json")  # before any work
     pose = np.eye(4) if args.pose is None else parse_pose(args.pose)
     fy = args.fx if args.fy is None else args.fy
     cx = 0.5 * args.width if args.cx is None else args.cx
@@ -207,7 +208,7 @@ def run(args: argparse.Namespace) -> int:
     }
     _print_table(results)
     if args.json is not None:
-        write_text_atomic(args.json, json.dumps(results, indent=2) + "\n")
+        write_json(args.json, results)
     return 0
 
 
