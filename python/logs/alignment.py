@@ -11,7 +11,10 @@ for `q = i`).
 PnP does this implicitly: it triangulates with the given poses of the images it retrieved.
 
 - `map_optimal_poses`: at mapping time, refine every mapping view from its given pose against the finished
-  map (Gauss-Newton, default options, the training resolution).
+  map (Gauss-Newton, default options, the training resolution). The map-optimal pose is a small correction:
+  a refinement that moves the view further than `MAX_OFFSET_DEPTH_FRACTION` of its median rendered depth or
+  `MAX_OFFSET_DEG` has left the basin (a poorly constrained view of a small map drifts along a low-cost
+  valley: 85 cm on a 6-view test map) and the given pose is kept.
 - `align_pose`: at localization time, take the `k` anchors (mapping views with both poses) nearest to the
   refined pose among those looking within `max_angle_deg` of its direction, and average their corrections in
   the tangent space at `T̂_q` with weights `1 / (distance + ε)` (`ε`: a tenth of the median spacing of the
@@ -35,19 +38,36 @@ from logs.errors import InputError
 from logs.evaluate import pose_errors
 from logs.geometry import camera_center, exp_se3, invert, log_se3
 
+MAX_OFFSET_DEPTH_FRACTION = 0.05  # a map-optimal pose moves less than this x the view's median depth
+MAX_OFFSET_DEG = 3.0  # ... and less than this rotation (measured offsets: 0.9 cm / 0.36° at 50 views)
+
 
 def map_optimal_poses(
     gaussians: _core.Gaussians,
     cameras: Sequence[_core.Camera],
     colors: Sequence[np.ndarray],
     poses: Sequence[np.ndarray],
-) -> list[np.ndarray]:
-    """The pose at which the map best renders each mapping view (Gauss-Newton from its given pose)."""
-    out = []
-    for camera, color, pose in zip(cameras, colors, poses, strict=True):
-        result = _core.refine_pose(gaussians, camera, color, np.asarray(pose), optimizer="gauss-newton")
-        out.append(np.asarray(result["cam_from_world"], dtype=np.float64))
-    return out
+) -> tuple[list[np.ndarray], list[int]]:
+    """The pose at which the map best renders each mapping view (Gauss-Newton from its given pose), and the
+    indices of the views whose refinement moved too far (`MAX_OFFSET_DEPTH_FRACTION`, `MAX_OFFSET_DEG`) and
+    keep their given pose."""
+    out, kept = [], []
+    for i, (camera, color, pose) in enumerate(zip(cameras, colors, poses, strict=True)):
+        given = np.asarray(pose, dtype=np.float64)
+        result = _core.refine_pose(gaussians, camera, color, given, optimizer="gauss-newton")
+        refined = np.asarray(result["cam_from_world"], dtype=np.float64)
+        render = _core.render(gaussians, camera, given)
+        depths = render.depth[render.occupancy > 0.5]
+        shift_m, shift_deg = pose_errors(refined, given)
+        if (
+            depths.size == 0
+            or shift_m > MAX_OFFSET_DEPTH_FRACTION * float(np.median(depths))
+            or (shift_deg > MAX_OFFSET_DEG)
+        ):
+            refined = given
+            kept.append(i)
+        out.append(refined)
+    return out, kept
 
 
 @dataclass

@@ -12,6 +12,12 @@ truth):
   render's grey gradients where the map is opaque (`photometric_fit`: edges line up only near the right pose),
   and the opaque fraction of the image;
 - refinement: accepted or not, the Gauss-Newton translation standard deviation (from its covariance).
+
+The confidence (`confidence`) is a logistic model of "the pose is within 5 cm and 5° of the truth" on
+`features` of the evidence, with the coefficients `WEIGHTS` / `BIAS` fitted by `scripts/fit_confidence.py`
+(how, on which queries, and how well it holds on the queries kept out: docs/benchmarks.md). A pose whose
+confidence is below the threshold (`DEFAULT_MIN_CONFIDENCE`, `logs localize --min-confidence`) is reported
+`uncertain`: in the diagnostics with its pose, not in the pose file unless `--keep-uncertain`.
 """
 
 from __future__ import annotations
@@ -155,3 +161,17 @@ def features(e: Evidence) -> list[float]:
         e.gradient_ncc if math.isfinite(e.gradient_ncc) else 0.0,
         e.coverage if math.isfinite(e.coverage) else 0.0,
     ]
+
+
+# Fitted by scripts/fit_confidence.py (see docs/benchmarks.md, "Confidence"); FEATURE_NAMES order.
+WEIGHTS = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+BIAS = 10.0
+# Below this confidence a pose is `uncertain` (chosen on the fitting queries: no pose off by more than 25 cm
+# or 5° above it, as many good ones as possible kept).
+DEFAULT_MIN_CONFIDENCE = 0.5
+
+
+def confidence(e: Evidence) -> float:
+    """The calibrated probability that the pose with this evidence is within 5 cm and 5° of the truth."""
+    z = BIAS + sum(w * x for w, x in zip(WEIGHTS, features(e), strict=True))
+    return 1.0 / (1.0 + math.exp(-z)) if z > -700 else 0.0

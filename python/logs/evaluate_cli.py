@@ -57,11 +57,19 @@ import numpy as np
 from logs.datasets import READERS, Dataset, Frame, load_dataset, select_split, strip_image_suffix
 from logs.datasets.split import read_name_list
 from logs.errors import InputError
-from logs.evaluate import LLFF_SUCCESS_THRESHOLDS, EvalResult, evaluate, markdown_table, success_rate
+from logs.evaluate import (
+    LLFF_SUCCESS_THRESHOLDS,
+    EvalResult,
+    evaluate,
+    markdown_table,
+    pose_errors,
+    success_rate,
+)
 from logs.fileio import check_distinct, check_output_file, is_inside, read_json, write_json, write_text
 from logs.mapdir import Map, MapInfo
 from logs.poses import read_poses
 from logs.report import report_output
+from logs.status import STATUS_UNCERTAIN
 
 COARSE_LABEL = "PnP"
 REFINED_LABEL = "refined"
@@ -170,6 +178,7 @@ class Diagnostics:
 
     records: dict[str, dict]
     path: Path | None = None
+    settings: dict | None = None  # the run's settings (the diagnostics object of logs localize)
 
     @property
     def has_coarse(self) -> bool:
@@ -226,6 +235,37 @@ class Diagnostics:
                 out.append(name)
         return sorted(out)
 
+    def uncertain_names(self) -> list[str]:
+        """Queries localize reported `uncertain` (a pose below its confidence threshold)."""
+        return sorted(n for n, r in self.records.items() if r.get("status") == STATUS_UNCERTAIN)
+
+    def confidence_points(
+        self, ground_truth: Mapping[str, np.ndarray], scale: float = 1.0
+    ) -> list[dict[str, object]]:
+        """``{name, status, confidence, t_err, r_err}`` of every record with a confidence and a pose that has a
+        ground truth: the errors of the record's own pose (uncertain poses included), translation x ``scale``."""
+        points: list[dict[str, object]] = []
+        for name, record in self.records.items():
+            score, value = record.get("confidence"), record.get("cam_from_world")
+            if not isinstance(score, (int, float)) or value is None or name not in ground_truth:
+                continue
+            t_err, r_err = pose_errors(_matrix(value, f"{self.path}: query {name!r}"), ground_truth[name])
+            points.append(
+                {
+                    "name": name,
+                    "status": record.get("status"),
+                    "confidence": float(score),
+                    "t_err": scale * t_err,
+                    "r_err": r_err,
+                }
+            )
+        return points
+
+    def confidence_threshold(self) -> float | None:
+        """The ``min_confidence`` localize ran with (diagnostics settings), if recorded."""
+        value = ((self.settings or {}).get("config") or {}).get("min_confidence")
+        return float(value) if isinstance(value, (int, float)) else None
+
     def status_counts(self) -> dict[str, int]:
         counts = Counter(str(r["status"]) for r in self.records.values() if r.get("status") is not None)
         return dict(sorted(counts.items()))
@@ -247,7 +287,9 @@ def load_diagnostics(path: str | Path) -> Diagnostics:
     if not path.is_file():
         raise FileNotFoundError(f"diagnostics file not found: {path}")
     data = read_json(path, "diagnostics file")
+    settings = None
     if isinstance(data, dict) and isinstance(data.get("queries"), list):
+        settings = data.get("settings") if isinstance(data.get("settings"), dict) else None
         data = data["queries"]
     raw: dict[str, dict] = {}
     if isinstance(data, list):
@@ -264,7 +306,7 @@ def load_diagnostics(path: str | Path) -> Diagnostics:
             raw[str(record.get("name", key))] = record
     else:
         raise InputError(f"{path}: expected a list of per-query records or an object keyed by query name")
-    return Diagnostics(records=normalize_names(raw, str(path)), path=path)
+    return Diagnostics(records=normalize_names(raw, str(path)), path=path, settings=settings)
 
 
 def _matrix(value: object, what: str) -> np.ndarray:
@@ -294,6 +336,7 @@ class Evaluation:
     diagnostics: Diagnostics | None = None
     estimates: dict[str, np.ndarray | None] = field(default_factory=dict)  # the main method's, by name
     translation_unit: str = "cm"  # markdown_table unit: "cm" (metric) or "units" (scaled)
+    scale: float = 1.0  # translation errors were multiplied by this
     success: tuple[float, float] | None = None
 
     @property
@@ -336,6 +379,7 @@ def evaluate_poses(
         estimates=estimates,
         translation_unit="cm" if scale == 1.0 else "units",
         success=success,
+        scale=scale,
     )
 
 
@@ -534,6 +578,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--allow-extra", action="store_true", help="ignore estimates that are not ground-truth queries"
     )
+    parser.add_argument(
+        "--accept-uncertain",
+        action="store_true",
+        help="count the poses --diagnostics marks uncertain (written with localize --keep-uncertain) as "
+        "estimates; by default they are failures",
+    )
 
 
 def check_outputs(args: argparse.Namespace) -> None:
@@ -582,6 +632,17 @@ def run(args: argparse.Namespace) -> int:
     )
     estimates = read_poses(args.poses)
     diagnostics = load_diagnostics(args.diagnostics) if args.diagnostics is not None else None
+    if diagnostics is not None and not args.accept_uncertain:
+        estimates = normalize_names(estimates, "estimates")
+        dropped = [n for n in diagnostics.uncertain_names() if estimates.get(n) is not None]
+        for name in dropped:
+            estimates[name] = None  # an uncertain pose is not a result (a failure), unless --accept-uncertain
+        if dropped:
+            print(
+                f"logs eval: note: {len(dropped)} uncertain pose(s) in the pose file count as failures "
+                "(--accept-uncertain counts them as estimates)",
+                file=sys.stderr,
+            )
 
     scale = 1.0
     success: tuple[float, float] | None = None
@@ -676,6 +737,7 @@ def _write_report(
     from logs import report
     from logs.view import view_spec
 
+    diag = evaluation.diagnostics
     gaussians = None
     sources: dict[str, report.OverlaySource] = {}
     notes: list[str] = []
@@ -711,6 +773,8 @@ def _write_report(
         attachments={"metrics.json": summary_json, "queries.csv": csv_text, **view_spec(args)},
         notes=notes,
         title=f"logs eval: {args.poses.name} vs {gt.source}",
+        confidence_points=diag.confidence_points(gt.poses, evaluation.scale) if diag is not None else (),
+        confidence_threshold=diag.confidence_threshold() if diag is not None else None,
     )
     for note in files.notes:
         print(f"logs eval: note: {note}", file=sys.stderr)

@@ -5,7 +5,10 @@ Per query (METHOD.md §2): coarse pose by retrieval, covisibility clustering, SI
 optimiser, or `gauss-newton`, Levenberg–Marquardt with analytic per-pixel Jacobians), at the map's training
 resolution unless `--downscale` says otherwise. A query the coarse stage cannot localize is reported as
 `failed` with its reason and gets no pose line: there is never a fallback pose. The refiner keeps the PnP pose
-when refinement does not lower the photometric cost (`accepted: false`). The refined pose is then expressed in
+when refinement does not lower the photometric cost (`accepted: false`). Every pose gets a confidence
+(`logs.confidence`: PnP support, agreement with a second PnP opinion and with refinement, photometric fit of
+the map rendered at it); below ``--min-confidence`` the query is `uncertain`: its pose is in the diagnostics
+but not in the pose file (unless ``--keep-uncertain``). The refined pose is then expressed in
 the frame of the mapping poses around it (`logs.alignment`; `--no-align` keeps the map's own frame); the
 diagnostics keep both and name the mapping views used.
 
@@ -34,7 +37,7 @@ from tqdm import tqdm
 from logs import _core
 from logs.alignment import Anchors
 from logs.coarse import CoarseConfig, CoarseLocalizer, CoarseResult
-from logs.confidence import Evidence, gather_evidence, photometric_fit
+from logs.confidence import DEFAULT_MIN_CONFIDENCE, Evidence, confidence, gather_evidence, photometric_fit
 from logs.datasets import load_dataset, select_split
 from logs.datasets._common import image_size, list_images
 from logs.datasets.base import Frame, Intrinsics
@@ -51,8 +54,9 @@ from logs.features import read_grey
 from logs.fileio import check_distinct, check_output_file, read_bytes, read_json, write_json
 from logs.geometry import camera_of
 from logs.mapdir import MAP_JSON, Map, MapInfo
-from logs.options import float_at_least, positive_int
+from logs.options import float_at_least, fraction, positive_int
 from logs.poses import write_poses
+from logs.status import STATUS_FAILED, STATUS_OK, STATUS_UNCERTAIN
 
 REFINERS = ("gauss-newton", "adam")
 DIAGNOSTICS_FORMAT = "logs-localize-diagnostics"
@@ -68,18 +72,21 @@ class LocalizeConfig:
     downscale: float | None = None  # refinement resolution; None = the map's training downscale
     coarse: CoarseConfig = field(default_factory=CoarseConfig)
     refine_options: dict = field(default_factory=dict)  # passed to _core.refine_pose
+    # A pose below this confidence (logs.confidence) is `uncertain`: diagnostics only, unless --keep-uncertain.
+    min_confidence: float = DEFAULT_MIN_CONFIDENCE
 
 
 @dataclass
 class QueryResult:
     name: str
-    status: str  # "ok" | "failed"
+    status: str  # "ok" | "uncertain" (a pose, but not trusted: confidence below the threshold) | "failed"
     reason: str | None
     cam_from_world: np.ndarray | None
     coarse: CoarseResult | None
     refinement: dict | None
     timings: dict[str, float]
     evidence: Evidence | None = None
+    confidence: float | None = None  # logs.confidence.confidence of the evidence
 
     def record(self) -> dict:
         c = self.coarse
@@ -87,6 +94,7 @@ class QueryResult:
             "name": self.name,
             "status": self.status,
             "reason": self.reason,
+            "confidence": self.confidence,
             "cam_from_world": None if self.cam_from_world is None else self.cam_from_world.tolist(),
             "timings": self.timings,
         }
@@ -120,6 +128,8 @@ class Localizer:
         self.config = config or LocalizeConfig()
         if self.config.refiner not in REFINERS:
             raise InputError(f"unknown refiner {self.config.refiner!r}; choose one of {', '.join(REFINERS)}")
+        if not 0.0 <= self.config.min_confidence <= 1.0:
+            raise InputError(f"the confidence threshold must be in [0, 1], got {self.config.min_confidence}")
         if self.config.downscale is not None and not self.config.downscale >= 1.0:
             raise InputError(f"the refinement downscale must be >= 1, got {self.config.downscale}")
         self.map.require("sparse", "features", "retrieval", "gaussians")
@@ -158,7 +168,9 @@ class Localizer:
         timings = {f"coarse_{k}": v for k, v in coarse.timings.items()}
         if not coarse.ok:
             timings["total"] = time.perf_counter() - start
-            return QueryResult(frame.name, "failed", coarse.reason, None, coarse, None, timings)
+            return QueryResult(
+                frame.name, STATUS_FAILED, coarse.reason, None, coarse, None, timings, confidence=0.0
+            )
         pose, refinement = coarse.cam_from_world, None
         map_frame_pose = pose
         color, intrinsics = load_color(frame, self.downscale)
@@ -174,8 +186,12 @@ class Localizer:
         evidence = gather_evidence(
             coarse, map_frame_pose, refinement, fit, frame.intrinsics.width, frame.intrinsics.height
         )
+        score = confidence(evidence)
+        status, reason = STATUS_OK, None
+        if score < self.config.min_confidence:
+            status, reason = STATUS_UNCERTAIN, f"confidence {score:.3f} < {self.config.min_confidence:g}"
         timings["total"] = time.perf_counter() - start
-        return QueryResult(frame.name, "ok", None, pose, coarse, refinement, timings, evidence)
+        return QueryResult(frame.name, status, reason, pose, coarse, refinement, timings, evidence, score)
 
     def refine(
         self, frame: Frame, coarse: CoarseResult, query: tuple[np.ndarray, Intrinsics] | None = None
@@ -292,8 +308,11 @@ class ResultWriter:
         names: Sequence[str],
         *,
         resume: bool = False,
+        keep_uncertain: bool = False,
     ) -> None:
         self.out, self.diagnostics, self.settings = Path(out), diagnostics, settings
+        # The statuses whose poses go into the pose file (an uncertain pose only when asked for).
+        self.written = {STATUS_OK, STATUS_UNCERTAIN} if keep_uncertain else {STATUS_OK}
         self.order = {name: i for i, name in enumerate(names)}
         self.records: dict[str, dict] = {}
         if resume:
@@ -340,7 +359,7 @@ class ResultWriter:
         poses = {
             name: np.asarray(r["cam_from_world"], dtype=np.float64)
             for name, r in self.records.items()
-            if r.get("status") == "ok" and r.get("cam_from_world") is not None
+            if r.get("status") in self.written and r.get("cam_from_world") is not None
         }
         write_poses(self.out, poses)
         if self.diagnostics is not None:
@@ -367,15 +386,16 @@ def localize_all(
     queries it already holds are skipped."""
     results = []
     todo = [f for f in frames if writer is None or not writer.done(f.name)]
-    failed = 0
+    counts = {STATUS_UNCERTAIN: 0, STATUS_FAILED: 0}
     with tqdm(todo, desc="localize", unit="query", initial=len(frames) - len(todo), total=len(frames)) as bar:
         for frame in bar:
             result = localizer.localize_frame(frame)
             results.append(result)
-            failed += result.status != "ok"
+            if result.status in counts:
+                counts[result.status] += 1
             if writer is not None:
                 writer.add(result)
-            bar.set_postfix(failed=failed)
+            bar.set_postfix(counts)
     return results
 
 
@@ -402,6 +422,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--downscale", type=float_at_least(1.0), help="refinement resolution (default: the map's)"
     )
+    parser.add_argument(
+        "--min-confidence",
+        type=fraction,
+        default=DEFAULT_MIN_CONFIDENCE,
+        metavar="C",
+        help=f"a pose with a lower confidence is `uncertain` (default {DEFAULT_MIN_CONFIDENCE:g})",
+    )
+    parser.add_argument(
+        "--keep-uncertain",
+        action="store_true",
+        help="write uncertain poses to the pose file too (they are always in the diagnostics)",
+    )
     parser.add_argument("--limit", type=positive_int, help="localize only the first N queries")
     parser.add_argument(
         "--resume",
@@ -425,6 +457,7 @@ def run(args: argparse.Namespace) -> int:
         use_depth=args.depth,
         align=not args.no_align,
         downscale=args.downscale,
+        min_confidence=args.min_confidence,
     )
     localizer = Localizer(args.map_dir, config)
     if args.dataset is not None:
@@ -439,7 +472,12 @@ def run(args: argparse.Namespace) -> int:
         frames = frames[: args.limit]
     check_query_inputs(frames, config.use_depth)
     writer = ResultWriter(
-        args.out, args.diagnostics, localizer.settings(), [f.name for f in frames], resume=args.resume
+        args.out,
+        args.diagnostics,
+        localizer.settings(),
+        [f.name for f in frames],
+        resume=args.resume,
+        keep_uncertain=args.keep_uncertain,
     )
     skipped = sum(writer.done(f.name) for f in frames)
     if skipped:
@@ -447,8 +485,13 @@ def run(args: argparse.Namespace) -> int:
     writer.write()  # the outputs exist (and are valid) from the start
     localize_all(localizer, frames, writer)
     records = writer.sorted_records()
-    failed = [r for r in records if r.get("status") != "ok"]
-    print(f"{len(records) - len(failed)} of {len(records)} queries localized; poses written to {args.out}")
-    for r in failed:
-        print(f"  failed: {r['name']} ({r.get('reason')})")
+    others = [r for r in records if r.get("status") != STATUS_OK]
+    uncertain = sum(r.get("status") == STATUS_UNCERTAIN for r in others)
+    kept = " (in the pose file: --keep-uncertain)" if args.keep_uncertain else " (diagnostics only)"
+    print(
+        f"{len(records) - len(others)} of {len(records)} queries localized, {uncertain} uncertain"
+        f"{kept if uncertain else ''}, {len(others) - uncertain} failed; poses written to {args.out}"
+    )
+    for r in others:
+        print(f"  {r.get('status')}: {r['name']} ({r.get('reason')})")
     return 0

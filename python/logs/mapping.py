@@ -499,9 +499,10 @@ def build_map(
 
     t0 = time.perf_counter()
     given = [v.frame.cam_from_world for v in views]
-    map_poses = map_optimal_poses(
+    map_poses, kept_given = map_optimal_poses(
         gaussians, [camera_of(v.intrinsics) for v in views], [v.color for v in views], given
     )
+    quality["map_pose_offsets_refused"] = len(kept_given)  # refinement left the basin: given pose kept
     offsets = np.array([pose_errors(m, g) for m, g in zip(map_poses, given, strict=True)])
     quality["map_pose_offset_median"] = float(np.median(offsets[:, 0]))  # map units
     quality["map_pose_offset_median_deg"] = float(np.median(offsets[:, 1]))

@@ -82,6 +82,7 @@ class ReportFiles:
     overlays: dict[str, Path] = field(default_factory=dict)  # query name -> PNG, worst first then best
     attachments: list[Path] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    confidence: Path | None = None  # confidence.png, when the diagnostics gave confidences
 
     def moved(self, old: Path, new: Path) -> ReportFiles:
         """The same files after their folder moved from ``old`` to ``new``."""
@@ -96,6 +97,7 @@ class ReportFiles:
             {name: move(p) for name, p in self.overlays.items()},
             [move(p) for p in self.attachments],
             list(self.notes),
+            None if self.confidence is None else move(self.confidence),
         )
 
 
@@ -241,6 +243,82 @@ def plot_scatter(
     ax.set_title(f"per-query errors (dashed: {t_thresh * factor:g} {unit}, {r_thresh:g}°)", fontsize="medium")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(loc="upper left", fontsize="small")
+    _save_figure(figure, Path(path))
+
+
+def confidence_curve(
+    confidences: Sequence[float], good: Sequence[bool]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(thresholds, precision, recall) of "confidence >= threshold" as a flag for ``good`` poses, one point per
+    distinct confidence (descending): precision = good among those kept, recall = kept among the good."""
+    c = np.asarray(confidences, dtype=np.float64)
+    g = np.asarray(good, dtype=bool)
+    thresholds = np.unique(c)[::-1]
+    kept = c[None, :] >= thresholds[:, None]
+    num_kept = kept.sum(axis=1)
+    true_kept = (kept & g[None, :]).sum(axis=1)
+    precision = true_kept / np.maximum(num_kept, 1)
+    recall = true_kept / max(int(g.sum()), 1)
+    return thresholds, precision, recall
+
+
+def plot_confidence(
+    path: str | os.PathLike[str],
+    points: Sequence[Mapping[str, object]],
+    *,
+    threshold: float | None,
+    translation_unit: str = "cm",
+    success: tuple[float, float] | None = None,
+) -> None:
+    """Confidence against translation error (left; uncertain poses as crosses) and the precision / recall of
+    "confidence >= threshold" as a flag for successful poses (right), as one PNG."""
+    from matplotlib.figure import Figure
+
+    factor, unit = _UNITS[translation_unit]
+    t_ok, r_ok = success if success is not None else (0.05, 5.0)
+    conf = np.array([float(p["confidence"]) for p in points])
+    t_err = np.array([float(p["t_err"]) for p in points])
+    r_err = np.array([float(p["r_err"]) for p in points])
+    good = (t_err < t_ok) & (r_err < r_ok)
+    uncertain = np.array([p.get("status") == "uncertain" for p in points], dtype=bool)
+    figure = Figure(
+        figsize=(2 * SCATTER_SIZE[0] / _DPI, SCATTER_SIZE[1] / _DPI), dpi=_DPI, layout="constrained"
+    )
+    left, right = figure.subplots(1, 2)
+    floor = _floor([t_err * factor], 1e-3)
+    shown = np.maximum(t_err * factor, floor)
+    for mask, marker, label in ((~uncertain, "o", "ok"), (uncertain, "x", "uncertain")):
+        if mask.any():
+            left.scatter(shown[mask], conf[mask], s=16, marker=marker, label=f"{label} ({int(mask.sum())})")
+    left.axvline(t_ok * factor, color="k", linestyle="--", linewidth=0.8)
+    if threshold is not None:
+        left.axhline(
+            threshold, color="tab:red", linestyle=":", linewidth=1.0, label=f"threshold {threshold:g}"
+        )
+    left.set_xscale("log")
+    _plain_log_labels(left.xaxis)
+    left.set_xlabel(f"translation error ({unit})")
+    left.set_ylabel("confidence")
+    left.set_ylim(-0.02, 1.02)
+    left.set_title("confidence vs error", fontsize="medium")
+    left.grid(True, which="both", alpha=0.3)
+    left.legend(loc="lower left", fontsize="small")
+    _, precision, recall = confidence_curve(conf, good)
+    right.plot(recall, precision, marker=".", linewidth=1.0)
+    if threshold is not None:
+        kept = conf >= threshold
+        p_at = float(good[kept].mean()) if kept.any() else float("nan")
+        r_at = float(kept[good].mean()) if good.any() else float("nan")
+        right.scatter(
+            [r_at], [p_at], color="tab:red", zorder=3, label=f"at {threshold:g}: P {p_at:.2f}, R {r_at:.2f}"
+        )
+        right.legend(loc="lower left", fontsize="small")
+    right.set_xlabel(f"recall (successful poses kept; success: < {t_ok * factor:g} {unit}, < {r_ok:g}°)")
+    right.set_ylabel("precision (kept poses that are successful)")
+    right.set_xlim(-0.02, 1.02)
+    right.set_ylim(-0.02, 1.02)
+    right.set_title("confidence as a flag", fontsize="medium")
+    right.grid(True, alpha=0.3)
     _save_figure(figure, Path(path))
 
 
@@ -456,11 +534,15 @@ def write_report(
     attachments: Mapping[str, str] | None = None,
     notes: Sequence[str] = (),
     title: str = "logs evaluation report",
+    confidence_points: Sequence[Mapping[str, object]] = (),
+    confidence_threshold: float | None = None,
 ) -> ReportFiles:
     """Write the report into ``out_dir`` (see the module docstring); returns the paths written.
 
     ``results`` is one `EvalResult` (shown as "estimate") or ``{method: EvalResult}`` in column order.
     ``gaussians`` is a ``logs._core.Gaussians``; overlays need it and ``overlay_sources``.
+    ``confidence_points`` (``{name, status, confidence, t_err, r_err}``, e.g.
+    `logs.evaluate_cli.Diagnostics.confidence_points`) add confidence.png and the list of uncertain queries.
     """
     if isinstance(results, EvalResult):
         results = {"estimate": results}
@@ -474,7 +556,7 @@ def write_report(
     if overlay_method not in results:
         raise InputError(f"overlay_method {overlay_method!r} is not one of {list(results)}")
     for name in attachments or {}:
-        if Path(name).name != name or name in ("index.html", "cdf.png", "scatter.png"):
+        if Path(name).name != name or name in ("index.html", "cdf.png", "scatter.png", "confidence.png"):
             raise InputError(f"attachment name {name!r} must be a plain file name not used by the report")
     output = report_output(out_dir)
     out = output.open()
@@ -485,6 +567,15 @@ def write_report(
 
         plot_cdf(files.cdf, results, translation_unit=translation_unit)
         plot_scatter(files.scatter, results, translation_unit=translation_unit, success=success)
+        if confidence_points:
+            files.confidence = out / "confidence.png"
+            plot_confidence(
+                files.confidence,
+                confidence_points,
+                threshold=confidence_threshold,
+                translation_unit=translation_unit,
+                success=success,
+            )
 
         sources = dict(overlay_sources or {})
         chosen: list[str] = []
@@ -547,6 +638,24 @@ def write_report(
             '<figure><img src="scatter.png" alt="per-query error scatter"><figcaption>Per-query rotation vs '
             "translation error.</figcaption></figure>",
         ]
+        if files.confidence is not None:
+            parts += [
+                "<h2>Confidence</h2>",
+                '<figure><img src="confidence.png" alt="confidence vs error"><figcaption>Each pose\'s '
+                "confidence against its error (uncertain poses included), and the precision / recall of the "
+                "confidence as a flag for successful poses.</figcaption></figure>",
+            ]
+            uncertain = [p for p in confidence_points if p.get("status") == "uncertain"]
+            if uncertain:
+                rows = "".join(
+                    f"<tr><td>{html.escape(str(p['name']))}</td><td>{float(p['confidence']):.3f}</td>"
+                    f"<td>{_fmt(float(p['t_err']), factor, 2)}</td><td>{_fmt(float(p['r_err']), 1.0, 2)}</td></tr>"
+                    for p in sorted(uncertain, key=lambda p: float(p["confidence"]))
+                )
+                parts.append(
+                    f"<p>{len(uncertain)} uncertain queries (not counted as localized):</p><table><tr><th>query"
+                    f"</th><th>confidence</th><th>t ({unit})</th><th>r (°)</th></tr>{rows}</table>"
+                )
         if files.overlays:
             parts.append("<h2>Overlays</h2>")
             parts.append(
@@ -588,10 +697,12 @@ __all__ = [
     "OverlaySource",
     "ReportFiles",
     "compose_overlay",
+    "confidence_curve",
     "diagonal_split",
     "difference_heatmap",
     "markdown_to_html",
     "plot_cdf",
+    "plot_confidence",
     "plot_scatter",
     "render_overlay",
     "select_overlay_queries",

@@ -46,6 +46,7 @@ from logs.datasets import Frame, Intrinsics, strip_image_suffix
 from logs.errors import InputError, LogsError
 from logs.evaluate import pose_errors
 from logs.geometry import SH_C0, camera_center, check_pose, rotation_angle, rotmat_to_quat
+from logs.status import STATUS_FAILED, STATUS_OK, STATUS_UNCERTAIN
 
 if TYPE_CHECKING:
     from logs.evaluate_cli import Diagnostics, GroundTruth
@@ -62,8 +63,6 @@ PNP_COLOR = (160, 60, 200)
 MAPPING_COLOR = (120, 120, 120)
 SEGMENT_COLOR = (30, 30, 30)
 
-STATUS_OK = "ok"
-STATUS_FAILED = "failed"
 STATUS_MISSING = "missing"
 
 
@@ -121,7 +120,8 @@ class QueryView:
     """One query: its status, final / PnP / ground-truth poses, errors and how far refinement moved it."""
 
     name: str
-    status: str  # "ok" (has a final pose), "failed" (localize gave none), "missing" (no pose, no record)
+    status: str  # "ok" (has a final pose), "uncertain" (a pose below the confidence threshold), "failed"
+    # (localize gave none), "missing" (no pose, no record)
     reason: str | None
     cam_from_world: np.ndarray | None  # final pose
     pnp_cam_from_world: np.ndarray | None
@@ -464,12 +464,15 @@ def build_scene(
         record = records.get(name, {})
         where = f"diagnostics record {name!r}"
         final = estimates.get(name)
-        if final is None and poses is None and record.get("status") == STATUS_OK:
+        uncertain = record.get("status") == STATUS_UNCERTAIN
+        if final is None and (uncertain or (poses is None and record.get("status") == STATUS_OK)):
             value = record.get("cam_from_world")
             final = _matrix(value, f"{where}: cam_from_world") if value is not None else None
         pnp_value = record.get("coarse_cam_from_world")
         pnp = _matrix(pnp_value, f"{where}: coarse_cam_from_world") if pnp_value is not None else None
-        if final is not None:
+        if final is not None and uncertain:
+            status, reason = STATUS_UNCERTAIN, str(record.get("reason") or "uncertain")
+        elif final is not None:
             status, reason = STATUS_OK, None
         elif record and record.get("status") != STATUS_OK:
             status = STATUS_FAILED
