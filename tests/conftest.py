@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 from tiny_map import AVAILABLE, MISSING_REASON, World, make_world
 
@@ -12,3 +14,19 @@ def world(tmp_path_factory) -> World:
     if not AVAILABLE:
         pytest.skip(MISSING_REASON)
     return make_world(tmp_path_factory.mktemp("tiny-world"))
+
+
+REDKITCHEN = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "7scenes-redkitchen"
+
+
+@pytest.fixture(scope="session")
+def small_map(tmp_path_factory):
+    """A few-shot redkitchen map: 6 views over the whole sequence, 250 iterations at 1/8 size."""
+    from logs.mapping import MapConfig, build_map
+
+    if not REDKITCHEN.is_dir():
+        pytest.skip(f"real test data missing: {REDKITCHEN}")
+    out = tmp_path_factory.mktemp("maps") / "redkitchen"
+    config = MapConfig(iterations=250, downscale=8, pseudo_views_per_pair=2, checkpoint_every=100)
+    info = build_map(REDKITCHEN, "7scenes", out, config, split={"train_count": 6}, dataset_options={})
+    return out, info

@@ -68,16 +68,6 @@ def test_grid_depth_points_back_project_the_depth_once_per_voxel():
     assert grid_depth_points([none], stride=4)[0].shape == (0, 3)
 
 
-@pytest.fixture(scope="module")
-def small_map(tmp_path_factory):
-    if not REDKITCHEN.is_dir():
-        pytest.skip(f"real test data missing: {REDKITCHEN}")
-    out = tmp_path_factory.mktemp("maps") / "redkitchen"
-    config = MapConfig(iterations=250, downscale=8, pseudo_views_per_pair=2, checkpoint_every=100)
-    info = build_map(REDKITCHEN, "7scenes", out, config, split={"train_count": 6}, dataset_options={})
-    return out, info
-
-
 def test_map_renders_its_training_views_better_than_its_initialisation(small_map):
     out, info = small_map
     assert info.quality["psnr_mapping"] > info.quality["psnr_mapping_initial"] + 3.0, info.quality

@@ -131,15 +131,17 @@ PRESETS: dict[str, MapConfig] = {
     "full": MapConfig(iterations=30000, downscale=1.0, checkpoint_every=2000),
 }
 
-# What `--preset` defaults to for each dataset format: resolution and depth suited to its images.
+# What `--preset` defaults to for each dataset format: resolution and depth suited to its images. Formats
+# without depth get the multi-view-stereo prior (logs.depth_prior), the geometric stand-in for the paper's
+# monocular depth network, so the few-shot machinery (depth loss, pseudo views) runs on RGB data too.
 FORMAT_PRESETS: dict[str, MapConfig] = {
     "7scenes": MapConfig(downscale=2.0, depth="sensor"),  # 640x480 RGB-D
-    "cambridge": MapConfig(downscale=4.0, depth="none"),  # 1920x1080 RGB
-    "llff": MapConfig(downscale=1.0, depth="none"),  # images_8 are already ~500x380
-    "mipnerf360": MapConfig(downscale=1.0, depth="none"),  # images_4 / images_8
-    "colmap": MapConfig(downscale=2.0, depth="none"),
+    "cambridge": MapConfig(downscale=4.0, depth="mvs"),  # 1920x1080 RGB
+    "llff": MapConfig(downscale=1.0, depth="mvs"),  # images_8 are already ~500x380
+    "mipnerf360": MapConfig(downscale=1.0, depth="mvs"),  # images_4 / images_8
+    "colmap": MapConfig(downscale=2.0, depth="mvs"),
     "nerfstudio": MapConfig(downscale=2.0, depth="sensor"),  # depth is used where the frames have it
-    "images": MapConfig(downscale=2.0, depth="none"),
+    "images": MapConfig(downscale=2.0, depth="mvs"),
 }
 
 
