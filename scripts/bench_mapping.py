@@ -1,6 +1,11 @@
 """Measure `logs map` on the shared real data (not a test): wall time, iterations/s, Gaussian count, PSNR.
 
-python scripts/bench_mapping.py redkitchen-50 redkitchen-10 fern [--iterations N] [--downscale S]
+python scripts/bench_mapping.py redkitchen-50 redkitchen-10 redkitchen-10-rgb fern [--iterations N]
+    [--downscale S] [--out DIR]
+
+redkitchen-10-rgb maps (and, through the map's dataset path, localizes) a copy of redkitchen without its depth
+images (symbolic links to the colour images, poses and intrinsics under OUT/7scenes-redkitchen-rgb): the
+RGB-only case, with the multi-view-stereo prior.
 """
 
 from __future__ import annotations
@@ -18,9 +23,21 @@ CASES = {
     "redkitchen-50": (DATA / "7scenes-redkitchen", "7scenes", {}, "sensor"),
     # Few-shot: frames 0, 100, ..., 900 (every 5th of the 50); queries: the same 50 (index 10 mod 20).
     "redkitchen-10": (DATA / "7scenes-redkitchen", "7scenes", {"train_every": 5}, "sensor"),
-    # LLFF few-shot: one image in five maps; queries are the rest (no depth).
-    "fern": (DATA / "llff-fern", "llff", {"train_every": 5}, "none"),
+    # The same without any depth (map and queries RGB only): the MVS prior.
+    "redkitchen-10-rgb": (DATA / "7scenes-redkitchen", "7scenes", {"train_every": 5}, "mvs"),
+    # LLFF few-shot: one image in five maps; queries are the rest (no depth: the default MVS prior).
+    "fern": (DATA / "llff-fern", "llff", {"train_every": 5}, "mvs"),
 }
+
+
+def rgb_only(src: Path, dst: Path) -> Path:
+    """``dst`` holding links to every file of the 7-Scenes folder ``src`` except its depth images."""
+    dst.mkdir(parents=True, exist_ok=True)
+    for path in src.iterdir():
+        link = dst / path.name
+        if not path.name.endswith(".depth.png") and not link.exists():
+            link.symlink_to(path.resolve())
+    return dst
 
 
 def main() -> None:
@@ -33,6 +50,8 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     for case in args.cases:
         path, fmt, split, depth = CASES[case]
+        if case.endswith("-rgb"):
+            path = rgb_only(path, args.out / f"{path.name}-rgb")
         downscale = 1.0 if fmt == "llff" else args.downscale  # fern images_8 are already 504x378
         config = MapConfig(iterations=args.iterations, downscale=downscale, depth=depth)
         start = time.perf_counter()

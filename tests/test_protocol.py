@@ -53,7 +53,7 @@ def llff_map(tmp_path_factory):
 
 
 def test_recovery_starts_in_the_preset_range_and_never_ends_worse(llff_map):
-    run = pose_recovery(llff_map, preset="small", refiner="gauss-newton", seed=0)
+    run = pose_recovery(llff_map, preset="small", refiner="gauss-newton", seed=0, reinit=None)
     assert run.result.num_queries == 2
     errors = [(r.name, r.t_err, r.r_err) for r in run.result.records]
     starts = [(r.name, r.t_err, r.r_err) for r in run.start.records]
@@ -63,6 +63,18 @@ def test_recovery_starts_in_the_preset_range_and_never_ends_worse(llff_map):
     for (name, t, r), (_, t0, r0) in zip(errors, starts, strict=True):
         assert t0 <= 0.1 + 1e-9 and r0 <= 20.0 + 1e-9, (name, t0, r0)
         assert r <= r0 + 1e-9 and t <= t0 + 1e-9, (name, (t0, r0), (t, r))
+
+
+def test_reinitialisation_from_renders_recovers_medium_perturbations(llff_map):
+    """δm starts (20-40°) are beyond photometric descent; matching the query against renders at the start
+    brings them into its basin."""
+    alone = pose_recovery(llff_map, preset="medium", refiner="gauss-newton", seed=0, reinit=None)
+    run = pose_recovery(llff_map, preset="medium", refiner="gauss-newton", seed=0)
+    assert all("rounds" in r["reinit"] for r in run.records)
+    assert run.success == 1.0 and run.success > alone.success, (
+        [(r.t_err, r.r_err) for r in run.result.records],
+        run.records,
+    )
 
 
 def test_perturb_protocol_cli_prints_a_row_per_preset_and_refiner(llff_map, tmp_path, capsys):

@@ -345,28 +345,17 @@ class CoarseLocalizer:
         t0 = time.perf_counter()
         points2d = query.keypoints[correspondences[:, 0]].astype(np.float64)
         points3d = self.model.points[correspondences[:, 1]]
-        estimation = pycolmap.AbsolutePoseEstimationOptions()
-        estimation.estimate_focal_length = False
-        estimation.ransac.max_error = cfg.ransac_max_error
-        estimation.ransac.min_inlier_ratio = cfg.ransac_min_inlier_ratio
-        estimation.ransac.random_seed = cfg.seed
-        refinement = pycolmap.AbsolutePoseRefinementOptions()
-        refinement.refine_focal_length = False
-        refinement.refine_extra_params = False
-        answer = pycolmap.estimate_and_refine_absolute_pose(
-            points2d, points3d, camera, estimation, refinement
+        pose, ransac_inliers, mask = pnp_ransac(
+            points2d, points3d, camera, cfg.ransac_max_error, cfg.ransac_min_inlier_ratio, cfg.seed
         )
         timings["pnp"] += time.perf_counter() - t0
-        num_inliers = 0 if answer is None else int(answer["num_inliers"])
-        if answer is None or num_inliers < cfg.min_inliers:
+        if pose is None or ransac_inliers < cfg.min_inliers:
             return _Attempt(
                 REASON_PNP_FAILED,
-                f"PnP-RANSAC found {num_inliers} inliers among {count} correspondences (need {cfg.min_inliers})",
+                f"PnP-RANSAC found {ransac_inliers} inliers among {count} correspondences (need {cfg.min_inliers})",
                 num_correspondences=count,
-                num_inliers=num_inliers,
+                num_inliers=ransac_inliers,
             )
-        pose = matrix_from_rigid3d(answer["cam_from_world"])
-        mask = _reprojects_within(pose, camera, points2d, points3d, cfg.ransac_max_error)
         num_inliers = int(mask.sum())
         if num_inliers < cfg.min_inliers:
             return _Attempt(
@@ -415,6 +404,31 @@ class _Correspondences:
             self.num_matches[image] = len(matches)
             self.timings["matching"] += time.perf_counter() - t0
         return self._pairs[image]
+
+
+def pnp_ransac(
+    points2d: np.ndarray,
+    points3d: np.ndarray,
+    camera: pycolmap.Camera,
+    max_error: float,
+    min_inlier_ratio: float,
+    seed: int,
+) -> tuple[np.ndarray | None, int, np.ndarray]:
+    """PnP-RANSAC then refinement on the inliers (pycolmap, focal length fixed, seeded): ``(cam_from_world or
+    None, RANSAC's inlier count, [M] bool: reprojects within ``max_error`` px at the refined pose)``."""
+    estimation = pycolmap.AbsolutePoseEstimationOptions()
+    estimation.estimate_focal_length = False
+    estimation.ransac.max_error = max_error
+    estimation.ransac.min_inlier_ratio = min_inlier_ratio
+    estimation.ransac.random_seed = seed
+    refinement = pycolmap.AbsolutePoseRefinementOptions()
+    refinement.refine_focal_length = False
+    refinement.refine_extra_params = False
+    answer = pycolmap.estimate_and_refine_absolute_pose(points2d, points3d, camera, estimation, refinement)
+    if answer is None:
+        return None, 0, np.zeros(len(points2d), bool)
+    pose = matrix_from_rigid3d(answer["cam_from_world"])
+    return pose, int(answer["num_inliers"]), _reprojects_within(pose, camera, points2d, points3d, max_error)
 
 
 def _reprojects_within(

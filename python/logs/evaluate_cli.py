@@ -541,6 +541,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--seed", type=int, default=0, help="perturbation seed (perturb protocol)")
     parser.add_argument(
+        "--no-reinit",
+        action="store_true",
+        help="perturb protocol: refine from the perturbed pose directly, without first re-initialising from "
+        "features matched against renders of the map (logs.reinit)",
+    )
+    parser.add_argument(
         "--format", dest="dataset_format", metavar="F", help="dataset format of a --gt directory"
     )
     parser.add_argument(
@@ -798,27 +804,38 @@ __all__ = [
 def _run_perturb(args: argparse.Namespace) -> int:
     """The pose-recovery protocol: one table row per (preset, refiner), success rates and median errors."""
     from logs.protocol import pose_recovery
+    from logs.reinit import ReinitConfig
 
     if args.map is None:
         raise InputError("--protocol perturb needs --map MAP_DIR")
     rows = [
-        "| preset | refiner | queries | success start | success refined | median t (units) | "
-        "median r (°) | median s/query |",
-        "|---|---|---:|---:|---:|---:|---:|---:|",
+        "| preset | refiner | re-init | queries | success start | success refined | t < 0.05 | r < 5° | "
+        "median t (units) | median r (°) | median s/query |",
+        "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     summary = {}
+    t_ok, r_ok = LLFF_SUCCESS_THRESHOLDS
+    reinit = None if args.no_reinit else ReinitConfig()
     for preset in args.preset or ["small", "medium"]:
         for refiner in args.refiner or ["gauss-newton", "adam"]:
-            run = pose_recovery(args.map, preset=preset, refiner=refiner, seed=args.seed)
+            run = pose_recovery(args.map, preset=preset, refiner=refiner, seed=args.seed, reinit=reinit)
             r = run.result
+            # The paper's table: translation and rotation success rates, each on its own.
+            t_rate = float(np.mean([q.t_err < t_ok for q in r.records])) if r.records else 0.0
+            r_rate = float(np.mean([q.r_err < r_ok for q in r.records])) if r.records else 0.0
+            accepted = sum(bool((q.get("reinit") or {}).get("accepted")) for q in run.records)
             rows.append(
-                f"| {preset} | {refiner} | {r.num_queries} | {100 * run.success_start:.1f} % | "
-                f"{100 * run.success:.1f} % | {r.median_translation_m:.4f} | {r.median_rotation_deg:.3f} | "
-                f"{run.median_seconds:.2f} |"
+                f"| {preset} | {refiner} | {'off' if reinit is None else f'{accepted}/{len(run.records)}'} | "
+                f"{r.num_queries} | {100 * run.success_start:.1f} % | {100 * run.success:.1f} % | "
+                f"{100 * t_rate:.1f} % | {100 * r_rate:.1f} % | {r.median_translation_m:.4f} | "
+                f"{r.median_rotation_deg:.3f} | {run.median_seconds:.2f} |"
             )
             summary[f"{preset}/{refiner}"] = {
                 "success": run.success,
+                "success_translation": t_rate,
+                "success_rotation": r_rate,
                 "success_start": run.success_start,
+                "reinit_accepted": None if reinit is None else accepted,
                 "median_seconds": run.median_seconds,
                 **r.to_dict(),
             }

@@ -3,7 +3,10 @@
 For each query image of a map (its `query_names`, e.g. LLFF's test split), the true pose is perturbed by a
 seeded tangent of the "small" (δs: 0–0.1 units, 0–20°) or "medium" (δm: 0.1–0.2 units, 20–40°) preset in
 NeRF units (the dataset's `nerf_scale`: 0.75 × the smallest near bound = 1), photometric refinement runs from
-there (no PnP, no keypoint mask), and success is an error below 0.05 units and 5°.
+there (no PnP, no keypoint mask), and success is an error below 0.05 units and 5°. With ``reinit`` (the
+default; `logs eval --protocol perturb --no-reinit` turns it off) the start is first re-initialised from SIFT
+features matched against renders of the map at it (`logs.reinit`), which widens the basin beyond what
+photometric descent reaches alone; the records say whether each query's re-initialisation was accepted.
 """
 
 from __future__ import annotations
@@ -22,6 +25,9 @@ from logs.evaluate import LLFF_SUCCESS_THRESHOLDS, EvalResult, evaluate, success
 from logs.geometry import camera_of
 from logs.mapdir import Map
 from logs.perturb import apply_perturbation, sample_preset
+from logs.reinit import ReinitConfig, reinitialize
+
+DEFAULT_REINIT = ReinitConfig()
 
 
 @dataclass
@@ -44,6 +50,7 @@ def pose_recovery(
     seed: int = 0,
     downscale: float | None = None,
     refine_options: dict | None = None,
+    reinit: ReinitConfig | None = DEFAULT_REINIT,
 ) -> RecoveryRun:
     map_ = Map.load(map_dir).require("gaussians")
     info = map_.info
@@ -66,15 +73,25 @@ def pose_recovery(
         color, i = load_color(frame, downscale)
         start = apply_perturbation(frame.cam_from_world, delta)
         t0 = time.perf_counter()
+        initial, reinit_record = start, None
+        if reinit is not None:
+            initial, reinit_record = reinitialize(gaussians, i, color, start, reinit)
         out = dict(
             _core.refine_pose(
-                gaussians, camera_of(i), color, start, optimizer=refiner, **(refine_options or {})
+                gaussians, camera_of(i), color, initial, optimizer=refiner, **(refine_options or {})
             )
         )
         seconds.append(time.perf_counter() - t0)
         truth[name], starts[name] = frame.cam_from_world, start
         estimates[name] = np.asarray(out["cam_from_world"], dtype=np.float64)
-        records.append({"name": name, "status": out.get("status"), "iterations": out.get("iterations")})
+        records.append(
+            {
+                "name": name,
+                "status": out.get("status"),
+                "iterations": out.get("iterations"),
+                "reinit": reinit_record,
+            }
+        )
     result = evaluate(estimates, truth, scale=scale)
     start_result = evaluate(starts, truth, scale=scale)
     t, r = LLFF_SUCCESS_THRESHOLDS
