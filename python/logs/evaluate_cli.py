@@ -21,7 +21,9 @@ Contract:
 - Diagnostics (``--diagnostics DIAG.json``, what `logs localize` writes): a JSON list of per-query records,
   or a dict ``{name: record}``, or a dict with a ``"queries"`` list. Each record may hold ``name``,
   ``status``, ``coarse_cam_from_world`` (4x4, or 3x4, nested list; null = PnP failed), ``cam_from_world``,
-  ``timings`` ``{stage: seconds}`` and ``mask_path`` (a PNG, relative to the JSON file's folder). When any
+  ``timings`` ``{stage: seconds}``, ``confidence`` (`logs.confidence`; the report plots it against the
+  error). A query whose record says ``uncertain`` counts as a failure even when the pose file holds its pose
+  (written with ``localize --keep-uncertain``), unless ``--accept-uncertain``. When any
   record holds a coarse pose, the table shows a "PnP" column (from those poses; a query with no record or a
   null coarse pose is a PnP failure) beside the "refined" column (the pose file). Timings add a second table:
   median seconds per stage and of the per-query total, over the records that have the stage.
@@ -269,16 +271,6 @@ class Diagnostics:
     def status_counts(self) -> dict[str, int]:
         counts = Counter(str(r["status"]) for r in self.records.values() if r.get("status") is not None)
         return dict(sorted(counts.items()))
-
-    def mask_path(self, name: str) -> Path | None:
-        """The record's ``mask_path``, resolved against the diagnostics file's folder."""
-        value = self.records.get(name, {}).get("mask_path")
-        if not value:
-            return None
-        path = Path(str(value))
-        if not path.is_absolute() and self.path is not None:
-            path = self.path.parent / path
-        return path
 
 
 def load_diagnostics(path: str | Path) -> Diagnostics:
@@ -760,10 +752,7 @@ def _write_report(
             estimates = evaluation.estimates
             for name, frame in frames.items():
                 if estimates.get(name) is not None and name in gt.poses:
-                    mask = evaluation.diagnostics.mask_path(name) if evaluation.diagnostics else None
-                    sources[name] = report.OverlaySource(
-                        frame.image_path, frame.intrinsics, estimates[name], mask_path=mask
-                    )
+                    sources[name] = report.OverlaySource(frame.image_path, frame.intrinsics, estimates[name])
             if sources:
                 gaussians = Map.load(args.map).gaussians
     files = report.write_report(
