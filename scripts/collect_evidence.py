@@ -8,6 +8,10 @@ and the error against the ground truth. The model is fitted on validation + extr
 (`scripts/fit_confidence.py`); the report half is kept for evaluation.
 
     python scripts/collect_evidence.py MAP_DIR --out evidence.jsonl [--limit N] [--no-mirror]
+        [--other-scene IMAGES_DIR]
+
+``--other-scene DIR`` localizes every image of DIR (photos of another place, resized to the query camera)
+instead of the map's queries: variant "other scene", wrong by construction like the mirrored ones.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ import numpy as np
 from bench_localize import query_half
 
 from logs.datasets import load_dataset, select_split
+from logs.datasets.base import Frame
 from logs.evaluate import pose_errors
 from logs.fileio import write_text
 from logs.localize import Localizer
@@ -34,6 +39,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--limit", type=int)
     parser.add_argument("--no-mirror", action="store_true")
+    parser.add_argument("--other-scene", type=Path)
     args = parser.parse_args()
     localizer = Localizer(args.map_dir)
     info = localizer.info
@@ -44,6 +50,9 @@ def main() -> None:
     halves = {name: query_half(name, i) for i, name in enumerate(query_names)}
     frames = [f for f in dataset.frames if f.name not in mapped][: args.limit]
     lines = []
+    if args.other_scene is not None:
+        other_scene(localizer, frames[0], args.other_scene, args.out)
+        return
     with tempfile.TemporaryDirectory() as tmp:
         for k, frame in enumerate(frames):
             variants = [("query", frame)]
@@ -75,6 +84,33 @@ def main() -> None:
                     flush=True,
                 )
             write_text(args.out, "\n".join(lines) + "\n")
+
+
+def other_scene(localizer: Localizer, like: Frame, folder: Path, out: Path) -> None:
+    """Localize each image of ``folder`` resized to the camera of the query ``like`` (its pose: unknown)."""
+    lines = []
+    size = (like.intrinsics.width, like.intrinsics.height)
+    with tempfile.TemporaryDirectory() as tmp:
+        for k, source in enumerate(sorted(folder.iterdir())):
+            image = cv2.imread(str(source))
+            if image is None:
+                continue
+            path = Path(tmp) / f"{k}.png"
+            cv2.imwrite(str(path), cv2.resize(image, size, interpolation=cv2.INTER_AREA))
+            result = localizer.localize_frame(replace(like, image_path=path, depth_path=None))
+            row = {
+                "name": source.name,
+                "variant": "other scene",
+                "half": "mirrored",  # fitted on, like the mirrored queries
+                "status": result.status,
+                "reason": result.reason,
+                "evidence": None if result.evidence is None else result.evidence.to_dict(),
+                "t_err": float("inf"),
+                "r_err": float("inf"),
+            }
+            lines.append(json.dumps(row))
+            print(f"{k + 1} other scene {source.name} {result.status}", flush=True)
+            write_text(out, "\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":

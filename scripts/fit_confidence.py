@@ -30,7 +30,7 @@ def load(paths: list[Path]) -> list[dict]:
             if row["status"] == "ok" and row.get("evidence"):
                 ev = {k: (float("nan") if v is None else v) for k, v in row["evidence"].items()}
                 row["x"] = features(Evidence(**ev))
-                mirrored = row["variant"] == "mirrored"
+                mirrored = row["variant"] in ("mirrored", "other scene")
                 row["good"] = (not mirrored) and row["t_err"] < GOOD[0] and row["r_err"] < GOOD[1]
                 row["gross"] = mirrored or row["t_err"] > GROSS[0] or row["r_err"] > GROSS[1]
                 row["file"] = path.name
