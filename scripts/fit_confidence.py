@@ -71,17 +71,26 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("evidence", type=Path, nargs="+")
     parser.add_argument("--l2", type=float, default=1.0)
+    parser.add_argument(
+        "--drop",
+        action="append",
+        default=[],
+        choices=FEATURE_NAMES,
+        help="leave a feature out (weight 0), e.g. one whose fitted sign contradicts what it measures",
+    )
     args = parser.parse_args()
     rows = load(args.evidence)
     fit_rows = [r for r in rows if r["half"] in ("validation", "extra", "mirrored")]
     report_rows = [r for r in rows if r["half"] == "report"]
-    x = np.array([r["x"] for r in fit_rows])
+    used = [i for i, name in enumerate(FEATURE_NAMES) if name not in args.drop]
+    x = np.array([r["x"] for r in fit_rows])[:, used]
     y = np.array([r["good"] for r in fit_rows], dtype=float)
     mean, scale = x.mean(axis=0), x.std(axis=0) + 1e-9
     w = fit((x - mean) / scale, y, args.l2)
-    # Back to raw features: z = b + sum w_i (x_i - m_i) / s_i.
-    weights = w[1:] / scale
-    bias = w[0] - float(weights @ mean)
+    # Back to raw features: z = b + sum w_i (x_i - m_i) / s_i; dropped features weigh 0.
+    weights = np.zeros(len(FEATURE_NAMES))
+    weights[used] = w[1:] / scale
+    bias = w[0] - float(weights[used] @ mean)
     print("FEATURES =", FEATURE_NAMES)
     print("WEIGHTS =", [round(float(v), 4) for v in weights])
     print("BIAS =", round(float(bias), 4))

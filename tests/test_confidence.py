@@ -45,9 +45,10 @@ def evidence(**changes: float) -> Evidence:
 def test_consistent_evidence_is_confident_and_contradicted_evidence_is_not():
     good = confidence(evidence())
     assert 0.0 <= good <= 1.0 and good >= DEFAULT_MIN_CONFIDENCE
-    # A second opinion 1 m away, few inliers in one corner, edges that do not line up: each lowers it.
-    assert confidence(evidence(second_shift_m=1.0, second_shift_deg=20.0)) < good
+    # Edges that do not line up, refinement moving the pose far, few inliers in one corner: each lowers it.
     assert confidence(evidence(gradient_ncc=0.05)) < good
+    assert confidence(evidence(refine_shift_m=0.3)) < good
+    assert confidence(evidence(inlier_ratio=0.1, spread=0.2)) < good
     weak = evidence(inliers=12, inlier_ratio=0.1, spread=0.1, second_shift_m=math.inf, gradient_ncc=0.05)
     assert confidence(weak) < DEFAULT_MIN_CONFIDENCE
 
