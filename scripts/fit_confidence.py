@@ -23,11 +23,16 @@ GROSS = (0.25, 5.0)
 
 
 def load(paths: list[Path]) -> list[dict]:
+    """The posed rows (a pose and its evidence, whatever its status). A mirrored query of a report-half frame
+    is a report row too: the report half takes no part in the fit in any form."""
     rows = []
     for path in paths:
-        for line in path.read_text().splitlines():
-            row = json.loads(line)
-            if row["status"] == "ok" and row.get("evidence"):
+        lines = [json.loads(line) for line in path.read_text().splitlines()]
+        half_of = {r["name"]: r["half"] for r in lines if r["variant"] == "query"}
+        for row in lines:
+            if row["variant"] == "mirrored" and half_of.get(row["name"]) == "report":
+                row["half"] = "report"
+            if row.get("evidence") and row.get("t_err") is not None:
                 ev = {k: (float("nan") if v is None else v) for k, v in row["evidence"].items()}
                 row["x"] = features(Evidence(**ev))
                 mirrored = row["variant"] in ("mirrored", "other scene")

@@ -17,14 +17,17 @@ from logs.localize import DIAGNOSTICS_FORMAT, LocalizeConfig, Localizer, query_f
 from logs.poses import read_poses
 
 pytestmark = pytest.mark.skipif(not AVAILABLE, reason=MISSING_REASON)
+ACCEPT_ALL = ["--min-confidence", "0"]  # the tiny map's poses are uncertain at the default threshold
 
 
 @pytest.fixture(scope="module")
 def localized(world, tmp_path_factory):
-    """The dataset's queries localized through the CLI (refined with Gauss-Newton)."""
+    """The dataset's queries localized through the CLI (refined with Gauss-Newton). The tiny map's poses are
+    centimetres off and `uncertain` at the default threshold (tests/test_confidence.py tests that): these tests
+    are about the pose file and the records, so every pose is accepted."""
     out = tmp_path_factory.mktemp("localized")
     poses, diag = out / "poses.txt", out / "diag.json"
-    argv = ["localize", world.map_dir, "--dataset", world.dataset, "--format", "7scenes"]
+    argv = ["localize", world.map_dir, "--dataset", world.dataset, "--format", "7scenes", *ACCEPT_ALL]
     assert cli.main([str(a) for a in [*argv, "--out", poses, "--diagnostics", diag]]) == 0
     return poses, diag
 
@@ -94,6 +97,7 @@ def test_a_folder_of_query_images_and_a_query_list(world, tmp_path):
         "--out",
         out,
         "--no-refine",
+        *ACCEPT_ALL,
     ]
     assert cli.main([str(a) for a in argv]) == 0
     assert sorted(read_poses(out)) == QUERIES
@@ -109,12 +113,12 @@ def test_a_folder_of_query_images_and_a_query_list(world, tmp_path):
         "--query-list",
         listed,
     ]
-    assert cli.main([str(a) for a in [*argv, "--out", out, "--no-refine"]]) == 0
+    assert cli.main([str(a) for a in [*argv, "--out", out, "--no-refine", *ACCEPT_ALL]]) == 0
     assert sorted(read_poses(out)) == [QUERIES[1]]
 
 
 def test_no_refine_records_the_pnp_pose_and_no_refinement(world):
-    localizer = Localizer(world.map_dir, LocalizeConfig(refine=False))
+    localizer = Localizer(world.map_dir, LocalizeConfig(refine=False, min_confidence=0.0))
     frame = query_frames_from_dataset(world.dataset, "7scenes", None, localizer.info)[0]
     result = localizer.localize_frame(frame)
     record = result.record()
@@ -131,6 +135,7 @@ def test_a_query_without_texture_fails_with_its_reason_and_gets_no_pose_line(wor
     shutil.copy(world.dataset / f"{QUERIES[0]}.color.jpg", images / "good.jpg")
     out, diag = tmp_path / "p.txt", tmp_path / "d.json"
     argv = ["localize", world.map_dir, "--images", images, "--intrinsics", "525 525 320 240", "--out", out]
+    argv += ACCEPT_ALL
     assert cli.main([str(a) for a in [*argv, "--diagnostics", diag]]) == 0
     records = {r["name"]: r for r in json.loads(diag.read_text())["queries"]}
     assert records["blank"]["status"] == "failed" and records["blank"]["reason"] == "no_matches"

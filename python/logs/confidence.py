@@ -164,13 +164,13 @@ def features(e: Evidence) -> list[float]:
 
 
 # Fitted by scripts/fit_confidence.py (docs/benchmarks.md, "Confidence") on the redkitchen 10-frame map: the
-# validation-half queries (frames 10 mod 40), the unmapped frames that are not queries, and every one of them
-# mirrored (155 posed queries, 90 of them off by more than 25 cm or 5 degrees); the report half (frames 30 mod
-# 40) took no part. L2 = 1 on standardised features. FEATURE_NAMES order. The second opinion is left out
+# validation-half queries (frames 10 mod 40), the unmapped frames that are not queries, and each of them
+# mirrored (130 posed queries, 65 of them off by more than 25 cm or 5 degrees); the report half (frames 30 mod
+# 40, and their mirrored images) took no part. L2 = 1 on standardised features. FEATURE_NAMES order. The second opinion is left out
 # (--drop log_second_shift_cm): fitted, its weight came out positive (a farther second opinion raising the
 # confidence) and the flag's precision / recall were the same without it.
-WEIGHTS = (0.0392, 4.7119, 1.2829, -2.4759, 0.0, 4.3777, 1.8705)
-BIAS = -5.7533
+WEIGHTS = (0.0328, 4.4382, 1.1354, -2.6251, 0.0, 4.1227, 1.582)
+BIAS = -4.9251
 # Below this confidence a pose is `uncertain`: on the fitting queries no pose off by more than 25 cm or 5° is
 # above it, and 55 of the 56 within 5 cm and 5° are.
 DEFAULT_MIN_CONFIDENCE = 0.5
