@@ -6,8 +6,9 @@
 use criterion::{criterion_group, criterion_main, Criterion};
 use logs_core::grad::{backward, backward_pose, ImageCotangents};
 use logs_core::render::{render, RenderSettings};
+use logs_core::rng::Rng;
 use logs_core::se3::Pose;
-use logs_core::synthetic::{frustum_scene, room_scene, Rng};
+use logs_core::synthetic::{frustum_scene, room_scene};
 use logs_core::{Camera, Gaussians};
 
 /// "room": 100k flat, mostly opaque Gaussians on the walls of a textured room — what a trained indoor map

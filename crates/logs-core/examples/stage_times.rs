@@ -10,8 +10,9 @@ use std::time::Instant;
 use logs_core::grad::{backward, backward_pose, project, rasterize::rasterize_backward, ImageCotangents};
 use logs_core::refine::{damped_step, Level, Objective, Query, RefineOptions};
 use logs_core::render::{self, render, tiles, RenderSettings};
+use logs_core::rng::Rng;
 use logs_core::se3::{exp, Pose};
-use logs_core::synthetic::{frustum_scene, room_scene, Rng};
+use logs_core::synthetic::{frustum_scene, room_scene};
 use logs_core::Camera;
 use nalgebra::Vector6;
 

@@ -836,7 +836,7 @@ pub fn pearson_depth<T: Real>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::synthetic::Rng;
+    use crate::rng::Rng;
 
     fn random_image(seed: u64, n: usize) -> Vec<f64> {
         let mut rng = Rng::new(seed);

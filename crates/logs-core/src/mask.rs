@@ -35,6 +35,13 @@ pub enum GradientThreshold {
     MedianFactor(f32),
 }
 
+impl GradientThreshold {
+    /// The default factor of [`GradientThreshold::MedianFactor`] (the authors' code).
+    pub const DEFAULT_MEDIAN_FACTOR: f32 = 1.1;
+    /// The default `τ` of [`GradientThreshold::Absolute`]: 1/255, the paper's τ = 1 on 0..255 grey.
+    pub const DEFAULT_ABSOLUTE: f32 = 1.0 / 255.0;
+}
+
 /// How the refinement mask is built.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct MaskOptions {
@@ -49,7 +56,11 @@ pub struct MaskOptions {
 impl Default for MaskOptions {
     /// The authors' code: gradient above 1.1 × median, τ_fea = 10, occupancy > 0.99.
     fn default() -> Self {
-        Self { gradient: Some(GradientThreshold::MedianFactor(1.1)), feature_radius: 10, min_occupancy: 0.99 }
+        Self {
+            gradient: Some(GradientThreshold::MedianFactor(GradientThreshold::DEFAULT_MEDIAN_FACTOR)),
+            feature_radius: 10,
+            min_occupancy: 0.99,
+        }
     }
 }
 

@@ -431,7 +431,7 @@ pub mod lr_3dgs {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::synthetic::Rng;
+    use crate::rng::Rng;
 
     /// The PyTorch Adam update in f64, for one element.
     fn reference_step(p: &mut f64, m: &mut f64, v: &mut f64, g: f64, lr: f64, t: u64, cfg: AdamConfig) {

@@ -2,8 +2,16 @@
 //!
 //! A `Pose` maps points of its source frame into its target frame: `p_target = R·p_source + t`. The camera
 //! pose used everywhere is `cam_from_world`.
+//!
+//! Pose interpolation ([`interpolate_pose`]): between poses `a` and `b` at `α ∈ [0, 1]` the camera CENTRE is
+//! interpolated linearly, `c = (1−α)·c_a + α·c_b` — METHOD's `t = (1−α)t_i + α t_{i+1}` with `t` the
+//! translation of world_from_cam — and the rotation by quaternion SLERP along the shorter arc, so the
+//! rotation angle from `R_a` is exactly `α` times the angle from `R_a` to `R_b`. The returned pose is
+//! `cam_from_world` with `t = −R·c`, its rotation built from a unit quaternion (orthonormal to rounding).
+//! SLERP of `cam_from_world` rotations and of `world_from_cam` rotations give the same (transposed)
+//! rotations, since the geodesic is bi-invariant. `α = 0` and `α = 1` return `a` and `b` exactly.
 
-use nalgebra::{Matrix3, Matrix4, UnitQuaternion, Vector3, Vector6};
+use nalgebra::{Matrix3, Matrix4, Quaternion, UnitQuaternion, Vector3, Vector6};
 
 use crate::{input_error, Result};
 
@@ -133,9 +141,75 @@ pub fn log(pose: &Pose) -> Vector6<f64> {
     Vector6::new(rho.x, rho.y, rho.z, phi.x, phi.y, phi.z)
 }
 
+/// Spherical linear interpolation of unit quaternions `[w, x, y, z]` (normalised here) along the shorter arc:
+/// `α = 0` gives `qa`, `α = 1` gives `±qb`. The angle between the two is computed as
+/// `2·atan2(‖qa − qb‖, ‖qa + qb‖)`, accurate for small angles too.
+pub fn slerp(qa: [f64; 4], qb: [f64; 4], alpha: f64) -> [f64; 4] {
+    let qa = normalized(qa);
+    let mut qb = normalized(qb);
+    if dot4(&qa, &qb) < 0.0 {
+        qb = qb.map(|v| -v);
+    }
+    let diff = norm4(&std::array::from_fn(|i| qa[i] - qb[i]));
+    let sum = norm4(&std::array::from_fn(|i| qa[i] + qb[i]));
+    let phi = 2.0 * diff.atan2(sum);
+    let (wa, wb) = if phi < 1e-9 {
+        // Below 1e-9 rad the linear blend differs from the arc by O(φ³): nothing in f64.
+        (1.0 - alpha, alpha)
+    } else {
+        let s = phi.sin();
+        (((1.0 - alpha) * phi).sin() / s, (alpha * phi).sin() / s)
+    };
+    normalized(std::array::from_fn(|i| wa * qa[i] + wb * qb[i]))
+}
+
+/// The pose between `a` and `b` (both `cam_from_world`) at `alpha`: centre interpolated linearly, rotation by
+/// [`slerp`]; see the module header.
+pub fn interpolate_pose(a: &Pose, b: &Pose, alpha: f64) -> Pose {
+    if alpha == 0.0 {
+        return *a;
+    }
+    if alpha == 1.0 {
+        return *b;
+    }
+    let center = a.camera_center() * (1.0 - alpha) + b.camera_center() * alpha;
+    let rotation = rotation_from_quat(slerp(a.quat_wxyz(), b.quat_wxyz(), alpha));
+    Pose { rotation, translation: -(rotation * center) }
+}
+
+fn dot4(a: &[f64; 4], b: &[f64; 4]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+fn norm4(a: &[f64; 4]) -> f64 {
+    dot4(a, a).sqrt()
+}
+
+fn normalized(q: [f64; 4]) -> [f64; 4] {
+    let n = norm4(&q);
+    q.map(|v| v / n)
+}
+
+fn rotation_from_quat(q: [f64; 4]) -> Matrix3<f64> {
+    UnitQuaternion::new_normalize(Quaternion::new(q[0], q[1], q[2], q[3])).to_rotation_matrix().into_inner()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    use crate::rng::Rng;
+
+    fn random_pose(rng: &mut Rng, angle_scale: f64) -> Pose {
+        let d = Vector6::from_fn(|k, _| if k < 3 { rng.uniform(-2.0, 2.0) } else { rng.normal() * angle_scale });
+        exp(&d)
+    }
+
+    fn rotation_angle(r: &Matrix3<f64>) -> f64 {
+        // Robust: the angle from the quaternion, 2·atan2(|v|, |w|).
+        let q = UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(*r));
+        2.0 * q.imag().norm().atan2(q.w.abs())
+    }
 
     #[test]
     fn exp_then_log_round_trips() {
@@ -189,5 +263,50 @@ mod tests {
         let c = pose.camera_center();
         assert!(pose.transform_point(&c).norm() < 1e-12);
         assert!((pose.inverse().translation - c).norm() < 1e-12);
+    }
+
+    #[test]
+    fn interpolated_poses_are_rigid_and_evenly_turning() {
+        let mut rng = Rng::new(7);
+        for trial in 0..50 {
+            // Angles from small to nearly π (shortest arc still well defined).
+            let scale = [1e-7, 1e-3, 0.3, 1.0, 1.7][trial % 5];
+            let a = random_pose(&mut rng, scale);
+            let b = random_pose(&mut rng, scale).compose(&a);
+            let total = rotation_angle(&(a.rotation.transpose() * b.rotation));
+            let (ca, cb) = (a.camera_center(), b.camera_center());
+            for &alpha in &[0.0, 1e-6, 0.1, 0.25, 0.5, 0.9, 1.0] {
+                let p = interpolate_pose(&a, &b, alpha);
+                let r = p.rotation;
+                assert!((r.transpose() * r - Matrix3::identity()).abs().max() < 1e-12);
+                assert!((r.determinant() - 1.0).abs() < 1e-12);
+                let from_a = rotation_angle(&(a.rotation.transpose() * r));
+                let to_b = rotation_angle(&(r.transpose() * b.rotation));
+                assert!((from_a - alpha * total).abs() < 1e-9, "{trial} α={alpha}: {from_a} vs {}", alpha * total);
+                assert!((to_b - (1.0 - alpha) * total).abs() < 1e-9);
+                // Centre on the segment at the fraction α.
+                let c = p.camera_center();
+                assert!((c - (ca + (cb - ca) * alpha)).norm() < 1e-12 * (1.0 + ca.norm() + cb.norm()));
+                // Pose::new accepts it.
+                assert!(Pose::new(p.rotation, p.translation).is_ok());
+            }
+            assert_eq!(interpolate_pose(&a, &b, 0.0), a);
+            assert_eq!(interpolate_pose(&a, &b, 1.0), b);
+        }
+    }
+
+    #[test]
+    fn slerp_takes_the_shorter_arc() {
+        // Quaternions of opposite sign are the same rotation: the interpolation must not turn the long way.
+        let qa = [1.0, 0.0, 0.0, 0.0];
+        let half = 0.5 * 170f64.to_radians();
+        let qb = [-half.cos(), -half.sin(), 0.0, 0.0]; // −q of a 170° turn about x
+        let q = slerp(qa, qb, 0.5);
+        let r = rotation_from_quat(q);
+        assert!((rotation_angle(&r) - 85f64.to_radians()).abs() < 1e-12);
+        let q1 = slerp(qa, qb, 1.0);
+        assert!(q1.iter().zip(&qb).all(|(a, b)| (a + b).abs() < 1e-15), "α = 1 gives ±qb");
+        let q0 = slerp(qa, qb, 0.0);
+        assert!(q0.iter().zip(&qa).all(|(a, b)| (a - b).abs() < 1e-15));
     }
 }

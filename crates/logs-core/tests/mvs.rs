@@ -2,8 +2,8 @@
 //! with known geometry (an occluder and an untextured patch included), thread-count independence, bad inputs.
 
 use logs_core::mvs::{self, reference, ConsistencyOptions, DepthMap, PosedImage, SweepOptions};
+use logs_core::rng::Rng;
 use logs_core::se3::{exp, Pose};
-use logs_core::synthetic::Rng;
 use logs_core::Camera;
 use nalgebra::{Vector3, Vector6};
 

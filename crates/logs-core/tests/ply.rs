@@ -7,8 +7,9 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use logs_core::ply::{property_names, read_ply, read_ply_from, write_ply, write_ply_to};
+use logs_core::rng::Rng;
 use logs_core::se3::Pose;
-use logs_core::synthetic::{random_scene, Rng, SceneSpec};
+use logs_core::synthetic::{random_scene, SceneSpec};
 use logs_core::{Camera, Error, Gaussians};
 
 // ------------------------------------------------------------------------------------------------------------

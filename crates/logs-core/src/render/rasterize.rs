@@ -308,7 +308,7 @@ pub fn rasterize(splats: &[Splat], bins: &TileBins, camera: &Camera, background:
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::synthetic::Rng;
+    use crate::rng::Rng;
 
     #[test]
     fn splat_alpha_is_the_scalar_twin_of_the_simd_lanes() {

@@ -18,7 +18,7 @@ use crate::gaussians::Gaussians;
 use crate::optim::Adam;
 use crate::render::project::quat_to_rotation;
 use crate::render::Splat;
-use crate::synthetic::Rng;
+use crate::rng::Rng;
 use crate::Result;
 
 #[derive(Clone, Copy, Debug, PartialEq)]

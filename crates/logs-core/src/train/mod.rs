@@ -21,8 +21,8 @@ use crate::grad::{backward, GaussianGrads, ImageCotangents};
 use crate::loss::{color_loss, depth_l1, pearson_depth, ColorWeights, Dims, Grad, SsimWorkspace};
 use crate::optim::{lr_3dgs, Adam, AdamConfig, AdamGroup, ExponentialLr};
 use crate::render::{render, RenderSettings};
+use crate::rng::Rng;
 use crate::se3::Pose;
-use crate::synthetic::Rng;
 use crate::{input_error, Result};
 use densify::{densify_and_prune, reset_opacity, DensifyConfig, DensifyReport, DensifyStats};
 

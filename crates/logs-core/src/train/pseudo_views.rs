@@ -15,20 +15,14 @@
 //!   A one-off cost, measured: N = 35 in ≈ 6 ms, 100 in ≈ 80 ms, 200 in ≈ 0.5 s, 1000 in ≈ 2 s. The result is
 //!   never longer than the input order. Deterministic: fixed scan orders, ties to the first found. The
 //!   orientation is normalised so that the path starts at the smaller of its two end indices.
-//! - Interpolation ([`interpolate_pose`]): between poses `a` and `b` at `α ∈ [0, 1]` the camera CENTRE is
-//!   interpolated linearly, `c = (1−α)·c_a + α·c_b` — METHOD's `t = (1−α)t_i + α t_{i+1}` with `t` the
-//!   translation of world_from_cam — and the rotation by quaternion SLERP along the shorter arc, so the
-//!   rotation angle from `R_a` is exactly `α` times the angle from `R_a` to `R_b`. The returned pose is
-//!   `cam_from_world` with `t = −R·c`, its rotation built from a unit quaternion (orthonormal to rounding).
-//!   SLERP of `cam_from_world` rotations and of `world_from_cam` rotations give the same (transposed)
-//!   rotations, since the geodesic is bi-invariant. `α = 0` and `α = 1` return `a` and `b` exactly.
+//! - Interpolation: [`crate::se3::interpolate_pose`] (centre linear, rotation by SLERP; its contract is there).
 //! - Pseudo views ([`pseudo_views`]): for each consecutive pair of the order, `K` poses at
 //!   `α(k) = (1 − cos(kπ/(K+1)))/2`, `k = 1..K` (denser near the real views), in path order.
 //! - Errors: non-finite poses are an [`crate::Error::Input`].
 
-use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
+use nalgebra::Vector3;
 
-use crate::se3::Pose;
+use crate::se3::{interpolate_pose, Pose};
 use crate::{input_error, Result};
 
 /// Up to this many poses the order is exactly optimal.
@@ -90,42 +84,6 @@ pub fn interpolation_alphas(k: usize) -> Vec<f64> {
     (1..=k).map(|i| 0.5 * (1.0 - (i as f64 * std::f64::consts::PI / (k + 1) as f64).cos())).collect()
 }
 
-/// Spherical linear interpolation of unit quaternions `[w, x, y, z]` (normalised here) along the shorter arc:
-/// `α = 0` gives `qa`, `α = 1` gives `±qb`. The angle between the two is computed as
-/// `2·atan2(‖qa − qb‖, ‖qa + qb‖)`, accurate for small angles too.
-pub fn slerp(qa: [f64; 4], qb: [f64; 4], alpha: f64) -> [f64; 4] {
-    let qa = normalized(qa);
-    let mut qb = normalized(qb);
-    if dot4(&qa, &qb) < 0.0 {
-        qb = qb.map(|v| -v);
-    }
-    let diff = norm4(&std::array::from_fn(|i| qa[i] - qb[i]));
-    let sum = norm4(&std::array::from_fn(|i| qa[i] + qb[i]));
-    let phi = 2.0 * diff.atan2(sum);
-    let (wa, wb) = if phi < 1e-9 {
-        // Below 1e-9 rad the linear blend differs from the arc by O(φ³): nothing in f64.
-        (1.0 - alpha, alpha)
-    } else {
-        let s = phi.sin();
-        (((1.0 - alpha) * phi).sin() / s, (alpha * phi).sin() / s)
-    };
-    normalized(std::array::from_fn(|i| wa * qa[i] + wb * qb[i]))
-}
-
-/// The pose between `a` and `b` (both `cam_from_world`) at `alpha`: centre interpolated linearly, rotation by
-/// [`slerp`]; see the module header.
-pub fn interpolate_pose(a: &Pose, b: &Pose, alpha: f64) -> Pose {
-    if alpha == 0.0 {
-        return *a;
-    }
-    if alpha == 1.0 {
-        return *b;
-    }
-    let center = a.camera_center() * (1.0 - alpha) + b.camera_center() * alpha;
-    let rotation = rotation_from_quat(slerp(a.quat_wxyz(), b.quat_wxyz(), alpha));
-    Pose { rotation, translation: -(rotation * center) }
-}
-
 /// Order the poses ([`order_poses`]) and interpolate `k` poses between each consecutive pair, in path order:
 /// `(N−1)·k` pseudo views (none for fewer than two poses).
 pub fn pseudo_views(poses: &[Pose], k: usize) -> Result<Vec<PseudoView>> {
@@ -151,23 +109,6 @@ fn check_poses(poses: &[Pose]) -> Result<()> {
         Some(i) => Err(input_error!("pose {i} has non-finite entries")),
         None => Ok(()),
     }
-}
-
-fn dot4(a: &[f64; 4], b: &[f64; 4]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
-}
-
-fn norm4(a: &[f64; 4]) -> f64 {
-    dot4(a, a).sqrt()
-}
-
-fn normalized(q: [f64; 4]) -> [f64; 4] {
-    let n = norm4(&q);
-    q.map(|v| v / n)
-}
-
-fn rotation_from_quat(q: [f64; 4]) -> Matrix3<f64> {
-    UnitQuaternion::new_normalize(Quaternion::new(q[0], q[1], q[2], q[3])).to_rotation_matrix().into_inner()
 }
 
 /// Reverse the path if needed so that it starts at the smaller end index (a path and its reverse have the
@@ -410,8 +351,8 @@ fn or_opt_pass(dist: &Distances, order: &mut Vec<usize>, tol: f64) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::rng::Rng;
     use crate::se3::exp;
-    use crate::synthetic::Rng;
     use nalgebra::Vector6;
 
     fn random_points(seed: u64, n: usize) -> Vec<Vector3<f64>> {
@@ -452,12 +393,6 @@ mod tests {
     fn is_permutation(order: &[usize], n: usize) -> bool {
         let mut seen = vec![false; n];
         order.len() == n && order.iter().all(|&i| i < n && !std::mem::replace(&mut seen[i], true))
-    }
-
-    fn rotation_angle(r: &Matrix3<f64>) -> f64 {
-        // Robust: the angle from the quaternion, 2·atan2(|v|, |w|).
-        let q = UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(*r));
-        2.0 * q.imag().norm().atan2(q.w.abs())
     }
 
     #[test]
@@ -570,51 +505,6 @@ mod tests {
             assert!((v + a[3 - k] - 1.0).abs() < 1e-15, "symmetric about 1/2");
         }
         assert!(a.windows(2).all(|w| w[0] < w[1]));
-    }
-
-    #[test]
-    fn interpolated_poses_are_rigid_and_evenly_turning() {
-        let mut rng = Rng::new(7);
-        for trial in 0..50 {
-            // Angles from small to nearly π (shortest arc still well defined).
-            let scale = [1e-7, 1e-3, 0.3, 1.0, 1.7][trial % 5];
-            let a = random_pose(&mut rng, scale);
-            let b = random_pose(&mut rng, scale).compose(&a);
-            let total = rotation_angle(&(a.rotation.transpose() * b.rotation));
-            let (ca, cb) = (a.camera_center(), b.camera_center());
-            for &alpha in &[0.0, 1e-6, 0.1, 0.25, 0.5, 0.9, 1.0] {
-                let p = interpolate_pose(&a, &b, alpha);
-                let r = p.rotation;
-                assert!((r.transpose() * r - Matrix3::identity()).abs().max() < 1e-12);
-                assert!((r.determinant() - 1.0).abs() < 1e-12);
-                let from_a = rotation_angle(&(a.rotation.transpose() * r));
-                let to_b = rotation_angle(&(r.transpose() * b.rotation));
-                assert!((from_a - alpha * total).abs() < 1e-9, "{trial} α={alpha}: {from_a} vs {}", alpha * total);
-                assert!((to_b - (1.0 - alpha) * total).abs() < 1e-9);
-                // Centre on the segment at the fraction α.
-                let c = p.camera_center();
-                assert!((c - (ca + (cb - ca) * alpha)).norm() < 1e-12 * (1.0 + ca.norm() + cb.norm()));
-                // Pose::new accepts it.
-                assert!(Pose::new(p.rotation, p.translation).is_ok());
-            }
-            assert_eq!(interpolate_pose(&a, &b, 0.0), a);
-            assert_eq!(interpolate_pose(&a, &b, 1.0), b);
-        }
-    }
-
-    #[test]
-    fn slerp_takes_the_shorter_arc() {
-        // Quaternions of opposite sign are the same rotation: the interpolation must not turn the long way.
-        let qa = [1.0, 0.0, 0.0, 0.0];
-        let half = 0.5 * 170f64.to_radians();
-        let qb = [-half.cos(), -half.sin(), 0.0, 0.0]; // −q of a 170° turn about x
-        let q = slerp(qa, qb, 0.5);
-        let r = rotation_from_quat(q);
-        assert!((rotation_angle(&r) - 85f64.to_radians()).abs() < 1e-12);
-        let q1 = slerp(qa, qb, 1.0);
-        assert!(q1.iter().zip(&qb).all(|(a, b)| (a + b).abs() < 1e-15), "α = 1 gives ±qb");
-        let q0 = slerp(qa, qb, 0.0);
-        assert!(q0.iter().zip(&qa).all(|(a, b)| (a - b).abs() < 1e-15));
     }
 
     #[test]

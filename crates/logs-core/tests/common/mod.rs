@@ -1,8 +1,9 @@
 //! Shared scene builders for the integration tests.
 #![allow(dead_code)]
 
+use logs_core::rng::Rng;
 use logs_core::se3::{exp, Pose};
-use logs_core::synthetic::{random_scene, Rng, SceneSpec};
+use logs_core::synthetic::{random_scene, SceneSpec};
 use logs_core::{Camera, Gaussians};
 use nalgebra::Vector6;
 
