@@ -43,8 +43,8 @@ def refine_errors(
     init: np.ndarray,
     refiner: str,
 ) -> tuple[float, float]:
-    out = _core.refine_pose(gaussians, camera, color, init, optimizer=refiner)
-    return pose_errors(np.asarray(out["cam_from_world"]), frame.cam_from_world)
+    out = _core.refine_pose(gaussians, camera, color, init, options=_core.RefineOptions(optimizer=refiner))
+    return pose_errors(out.cam_from_world, frame.cam_from_world)
 
 
 def main() -> None:

@@ -188,3 +188,35 @@ def test_results_do_not_depend_on_thread_count():
         assert int(count) == threads
         digests[threads] = digest
     assert digests[1] == digests[3]
+
+
+def test_train_config_shows_the_core_defaults_and_rejects_typos():
+    config = _core.TrainConfig()
+    text = repr(config)
+    assert "iterations=30000" in text and "lambda_dssim=0.2" in text and "seed=0" in text, text
+    assert (config.iterations, config.densify_every, config.max_gaussians) == (30000, 100, 3_000_000)
+    custom = _core.TrainConfig(iterations=7, lambda_depth=0.5, seed=3)
+    assert (custom.iterations, custom.lambda_depth, custom.seed) == (7, 0.5, 3)
+    assert _core.TrainConfig(**custom.as_dict()) == custom and custom != config
+    custom.iterations = 9
+    assert custom.iterations == 9
+    with pytest.raises(TypeError, match="iteratons"):
+        _core.TrainConfig(iteratons=5)  # type: ignore[call-arg]
+
+
+def test_trainer_reports_steps_and_stops_when_the_callback_says(camera, room):
+    color = _core.render(room, camera, np.eye(4)).color
+    view = _core.TrainView(camera, np.eye(4), color)
+    assert view.depth is None and view.color.shape == (60, 80, 3)
+    with pytest.raises(InputError, match="depth must have shape"):
+        _core.TrainView(camera, np.eye(4), color, depth=np.ones((10, 10), np.float32))
+    config = _core.TrainConfig(iterations=6, densify_from=100, densify_until=100)
+    trainer = _core.Trainer(room, [view], config=config, start_iteration=1)
+    assert trainer.iteration == 1 and trainer.config == config
+    reports = trainer.run(2)
+    assert [r.iteration for r in reports] == [2, 3] and all(isinstance(r, _core.StepReport) for r in reports)
+    assert reports[0].view == 0 and reports[0].loss > 0 and reports[0].densified is None
+    seen: list[int] = []
+    reports = trainer.run(10, callback=lambda r: seen.append(r.iteration) or len(seen) < 2)
+    assert [r.iteration for r in reports] == seen == [4, 5] and trainer.iteration == 5
+    assert len(trainer.run(10)) == 1 and trainer.iteration == trainer.iterations == 6

@@ -45,8 +45,9 @@ def map_optimal_poses(
     """The pose at which the map best renders each mapping view (Gauss-Newton from its given pose)."""
     out = []
     for camera, color, pose in zip(cameras, colors, poses, strict=True):
-        result = _core.refine_pose(gaussians, camera, color, np.asarray(pose), optimizer="gauss-newton")
-        out.append(np.asarray(result["cam_from_world"], dtype=np.float64))
+        options = _core.RefineOptions(optimizer=_core.Optimizer.GAUSS_NEWTON)
+        result = _core.refine_pose(gaussians, camera, color, np.asarray(pose), options=options)
+        out.append(np.asarray(result.cam_from_world, dtype=np.float64))
     return out
 
 

@@ -131,17 +131,11 @@ def _refine_iteration_ms(
 
         def call(n: int, optimizer: str = optimizer) -> tuple[float, int]:
             start = time.perf_counter()
-            result = _core.refine_pose(
-                gaussians,
-                camera,
-                query,
-                init,
-                optimizer=optimizer,
-                max_iterations=n,
-                pyramid_levels=1,
-                min_step=0.0,
+            options = _core.RefineOptions(
+                optimizer=optimizer, max_iterations=n, pyramid_levels=1, min_step=0.0
             )
-            return (time.perf_counter() - start) * 1e3, result["iterations"]
+            result = _core.refine_pose(gaussians, camera, query, init, options=options)
+            return (time.perf_counter() - start) * 1e3, result.iterations
 
         call(REFINE_ITERATIONS)  # warm-up
         per_iteration, iterations = [], 0

@@ -67,7 +67,9 @@ class LocalizeConfig:
     align: bool = True  # express refined poses in the frame of the nearby mapping poses (logs.alignment)
     downscale: float | None = None  # refinement resolution; None = the map's training downscale
     coarse: CoarseConfig = field(default_factory=CoarseConfig)
-    refine_options: dict = field(default_factory=dict)  # passed to _core.refine_pose
+    # The refinement settings (typed: a misspelt setting fails here); None: `refiner`'s preset. Their optimizer
+    # must be `refiner`.
+    refine_options: _core.RefineOptions | None = None
 
 
 @dataclass
@@ -120,6 +122,11 @@ class Localizer:
         self.config = config or LocalizeConfig()
         if self.config.refiner not in REFINERS:
             raise InputError(f"unknown refiner {self.config.refiner!r}; choose one of {', '.join(REFINERS)}")
+        options = self.config.refine_options
+        if options is not None and options.optimizer.value != self.config.refiner:
+            raise InputError(
+                f"refine_options are for {options.optimizer.value!r}, the refiner is {self.config.refiner!r}"
+            )
         if self.config.downscale is not None and not self.config.downscale >= 1.0:
             raise InputError(f"the refinement downscale must be >= 1, got {self.config.downscale}")
         self.map.require("sparse", "features", "retrieval", "gaussians")
@@ -147,7 +154,8 @@ class Localizer:
                     "map_json_sha256": hashlib.sha256(map_json).hexdigest(),
                     "config": asdict(self.config),
                     "downscale": self.downscale,
-                }
+                },
+                default=lambda o: o.as_dict(),  # typed core options (LocalizeConfig.refine_options)
             )
         )
 
@@ -191,6 +199,7 @@ class Localizer:
                 raise InputError(f"{frame.name}: --depth needs query depth, the dataset has none for it")
             depth = load_frame_depth(frame, self.downscale)
         keypoints = np.asarray(coarse.inlier_keypoints, dtype=np.float32) / self.downscale
+        options = self.config.refine_options or _core.RefineOptions(optimizer=self.config.refiner)
         result = _core.refine_pose(
             self.gaussians,
             camera_of(intrinsics),
@@ -198,10 +207,9 @@ class Localizer:
             coarse.cam_from_world,
             query_depth=depth,
             keypoints=keypoints,
-            optimizer=self.config.refiner,
-            **self.config.refine_options,
+            options=options,
         )
-        out = dict(result)
+        out = result.as_dict()
         refined = np.asarray(out["cam_from_world"], dtype=np.float64)
         out["map_frame_cam_from_world"] = refined
         if not out["accepted"]:  # the refiner kept the PnP pose, which is in the given frame already

@@ -83,7 +83,7 @@ class MapConfig:
     map_depth_points: bool = True
     max_gaussians: int = 400_000  # density control stops growing the map here (memory and speed on a CPU)
     seed: int = 0
-    train: dict = field(default_factory=dict)  # extra Trainer options (see logs._core.Trainer)
+    train: dict = field(default_factory=dict)  # extra settings of logs._core.TrainConfig (checked by check())
 
     def check(self) -> None:
         """InputError naming the first setting out of range (the CLI's option types check the same)."""
@@ -105,6 +105,10 @@ class MapConfig:
         for name, ok, rule in rules:
             if not ok:
                 raise InputError(f"MapConfig.{name} must be {rule}, got {getattr(self, name)!r}")
+        try:
+            _core.TrainConfig(**self.trainer_options())
+        except TypeError as e:  # a misspelt key of `train`
+            raise InputError(f"MapConfig.train: {e}") from None
 
     def trainer_options(self) -> dict:
         it = self.iterations
@@ -264,7 +268,7 @@ def add_geometric_priors(views: list[LoadedView], model: SparseModel, config: Ma
     return {"source": config.depth, "metric_fraction_mean": float(np.mean(metric))}
 
 
-def pseudo_targets(views: list[LoadedView], per_pair: int) -> list[dict]:
+def pseudo_targets(views: list[LoadedView], per_pair: int) -> list[_core.PseudoTarget]:
     """Pseudo views along the shortest path through the mapping cameras, each with the depth of the nearer
     real view (its prior, else its sensor depth) warped into it, kept when it covers `MIN_PSEUDO_COVERAGE` of
     the view; none when no view has depth."""
@@ -272,17 +276,15 @@ def pseudo_targets(views: list[LoadedView], per_pair: int) -> list[dict]:
         return []
     poses = [v.frame.cam_from_world for v in views]
     targets = []
-    for pose, src, dst, alpha in _core.make_pseudo_views(poses, per_pair):
+    for rows, src, dst, alpha in _core.make_pseudo_views(poses, per_pair):
         nearest = views[src] if alpha <= 0.5 else views[dst]
         depth = nearest.prior if nearest.prior is not None else nearest.depth  # the Pearson loss: all of it
         if depth is None:
             continue
-        pose = np.asarray(pose)
+        pose = np.asarray(rows)
         prior = warp_depth(depth, nearest.intrinsics, nearest.frame.cam_from_world, nearest.intrinsics, pose)
         if np.count_nonzero(prior) > MIN_PSEUDO_COVERAGE * prior.size:
-            targets.append(
-                {"camera": camera_of(nearest.intrinsics), "cam_from_world": pose, "depth_prior": prior}
-            )
+            targets.append(_core.PseudoTarget(camera_of(nearest.intrinsics), pose, prior))
     return targets
 
 
@@ -304,18 +306,15 @@ def train(
 ) -> tuple[_core.Gaussians, dict]:
     """Run the trainer with a progress bar, checkpointing into `workdir/checkpoint` (`save_checkpoint`)."""
     train_views = [
-        {
-            "camera": camera_of(v.intrinsics),
-            "cam_from_world": v.frame.cam_from_world,
-            "color": v.color,
-            "depth": v.depth,
-            "depth_prior": v.prior,
-        }
+        _core.TrainView(camera_of(v.intrinsics), v.frame.cam_from_world, v.color, v.depth, v.prior)
         for v in views
     ]
     pseudo = pseudo_targets(views, config.pseudo_views_per_pair)
-    options = config.trainer_options() | {"start_iteration": start}
-    trainer = _core.Trainer(gaussians, train_views, pseudo, options)
+    settings = config.trainer_options()
+    options = settings | {"start_iteration": start}
+    trainer = _core.Trainer(
+        gaussians, train_views, pseudo, _core.TrainConfig(**settings), start_iteration=start
+    )
     ckpt = workdir / CHECKPOINT
     ckpt.mkdir(exist_ok=True)
     started = time.perf_counter()
@@ -327,7 +326,7 @@ def train(
                 break
             last = reports[-1]
             bar.update(len(reports))
-            bar.set_postfix(loss=f"{last['loss']:.4f}", gaussians=last["num_gaussians"])
+            bar.set_postfix(loss=f"{last.loss:.4f}", gaussians=last.num_gaussians)
             if trainer.iteration % config.checkpoint_every < chunk or trainer.iteration == trainer.iterations:
                 save_checkpoint(ckpt, trainer.gaussians, trainer.iteration, fingerprint or {})
     seconds = time.perf_counter() - started

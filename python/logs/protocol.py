@@ -43,7 +43,7 @@ def pose_recovery(
     refiner: str = "gauss-newton",
     seed: int = 0,
     downscale: float | None = None,
-    refine_options: dict | None = None,
+    refine_options: _core.RefineOptions | None = None,
 ) -> RecoveryRun:
     map_ = Map.load(map_dir).require("gaussians")
     info = map_.info
@@ -58,6 +58,9 @@ def pose_recovery(
     if not names:
         raise InputError(f"{map_dir}: the map has no query images to run the protocol on")
     gaussians = map_.gaussians
+    options = refine_options if refine_options is not None else _core.RefineOptions(optimizer=refiner)
+    if options.optimizer.value != refiner:
+        raise InputError(f"refine_options are for {options.optimizer.value!r} but the refiner is {refiner!r}")
     downscale = float(info.downscale if downscale is None else downscale)
     deltas = sample_preset(preset, len(names), seed, translation_scale=1.0 / scale)
     truth, starts, estimates, records, seconds = {}, {}, {}, [], []
@@ -66,15 +69,11 @@ def pose_recovery(
         color, i = load_color(frame, downscale)
         start = apply_perturbation(frame.cam_from_world, delta)
         t0 = time.perf_counter()
-        out = dict(
-            _core.refine_pose(
-                gaussians, camera_of(i), color, start, optimizer=refiner, **(refine_options or {})
-            )
-        )
+        out = _core.refine_pose(gaussians, camera_of(i), color, start, options=options)
         seconds.append(time.perf_counter() - t0)
         truth[name], starts[name] = frame.cam_from_world, start
-        estimates[name] = np.asarray(out["cam_from_world"], dtype=np.float64)
-        records.append({"name": name, "status": out.get("status"), "iterations": out.get("iterations")})
+        estimates[name] = np.asarray(out.cam_from_world, dtype=np.float64)
+        records.append({"name": name, "status": out.status, "iterations": out.iterations})
     result = evaluate(estimates, truth, scale=scale)
     start_result = evaluate(starts, truth, scale=scale)
     t, r = LLFF_SUCCESS_THRESHOLDS

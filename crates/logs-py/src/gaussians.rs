@@ -7,8 +7,8 @@ use numpy::PyArrayDyn;
 use pyo3::prelude::*;
 
 use crate::arrays::{finite_f32, rows, to_numpy};
+use crate::convert::{pose_from_numpy, PyCamera};
 use crate::error::{input_error, IntoPyResult};
-use crate::render::{pose_from_numpy, PyCamera};
 use logs_core::Gaussians;
 
 /// A Gaussian map: means [N,3], log_scales [N,3], quats [N,4] (wxyz), raw_opacities [N] (logits),

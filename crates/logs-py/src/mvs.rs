@@ -7,8 +7,8 @@ use numpy::PyArrayDyn;
 use pyo3::prelude::*;
 
 use crate::arrays::{finite_f32, to_numpy};
+use crate::convert::{pose_from_numpy, PyCamera};
 use crate::error::{input_error, IntoPyResult};
-use crate::render::{pose_from_numpy, PyCamera};
 use logs_core::mvs::{self, ConsistencyOptions, DepthMap, PosedImage, SweepOptions};
 use logs_core::{Camera, Pose};
 

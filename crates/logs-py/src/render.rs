@@ -6,74 +6,14 @@ use numpy::PyArrayDyn;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
-use crate::arrays::{array, finite_f32, to_numpy};
+use crate::arrays::{finite_f32, to_numpy};
+use crate::convert::{pose_from_numpy, PyCamera};
 use crate::error::{input_error, IntoPyResult};
 use crate::gaussians::PyGaussians;
 use crate::pool;
 use logs_core::grad::{backward, backward_pose, ImageCotangents};
 use logs_core::render::{Images, RenderSettings, RenderState};
-use logs_core::{Camera, Gaussians, Pose};
-
-/// A pinhole camera: focal lengths and principal point in pixels, image size. Pixel centres at +0.5.
-#[pyclass(name = "Camera", module = "logs._core", frozen)]
-#[derive(Clone)]
-pub struct PyCamera {
-    pub inner: Camera,
-}
-
-#[pymethods]
-impl PyCamera {
-    #[new]
-    fn new(py: Python<'_>, fx: f64, fy: f64, cx: f64, cy: f64, width: u32, height: u32) -> PyResult<Self> {
-        Ok(Self { inner: Camera::new(fx, fy, cx, cy, width, height).py_err(py)? })
-    }
-
-    /// The camera of the image resized by `factor` (0.5 = half size).
-    fn scaled(&self, py: Python<'_>, factor: f64) -> PyResult<Self> {
-        Ok(Self { inner: self.inner.scaled(factor).py_err(py)? })
-    }
-
-    #[getter]
-    fn fx(&self) -> f64 {
-        self.inner.fx
-    }
-    #[getter]
-    fn fy(&self) -> f64 {
-        self.inner.fy
-    }
-    #[getter]
-    fn cx(&self) -> f64 {
-        self.inner.cx
-    }
-    #[getter]
-    fn cy(&self) -> f64 {
-        self.inner.cy
-    }
-    #[getter]
-    fn width(&self) -> u32 {
-        self.inner.width
-    }
-    #[getter]
-    fn height(&self) -> u32 {
-        self.inner.height
-    }
-
-    fn __repr__(&self) -> String {
-        let c = &self.inner;
-        format!("Camera(fx={}, fy={}, cx={}, cy={}, width={}, height={})", c.fx, c.fy, c.cx, c.cy, c.width, c.height)
-    }
-}
-
-/// A `cam_from_world` pose from a [4,4] or [3,4] float64 array (rotation must be orthonormal).
-pub fn pose_from_numpy(obj: &Bound<'_, PyAny>) -> PyResult<Pose> {
-    let py = obj.py();
-    let (data, shape) = array::<f64>(obj, "cam_from_world", "float64", &[None, Some(4)])?;
-    if shape[0] != 3 && shape[0] != 4 {
-        return Err(input_error(py, format!("cam_from_world must have shape [4, 4] or [3, 4], got {shape:?}")));
-    }
-    let rows: Vec<[f64; 4]> = data.chunks_exact(4).map(|r| [r[0], r[1], r[2], r[3]]).collect();
-    Pose::from_rows(&rows).map_err(|e| input_error(py, format!("cam_from_world: {e}")))
-}
+use logs_core::Gaussians;
 
 /// The images of one render and what its backward pass needs.
 #[pyclass(name = "RenderResult", module = "logs._core", frozen)]
