@@ -52,10 +52,11 @@ def map_optimal_poses(
     indices of the views whose refinement moved too far (`MAX_OFFSET_DEPTH_FRACTION`, `MAX_OFFSET_DEG`) and
     keep their given pose."""
     out, kept = [], []
+    options = _core.RefineOptions(optimizer=_core.Optimizer.GAUSS_NEWTON)
     for i, (camera, color, pose) in enumerate(zip(cameras, colors, poses, strict=True)):
         given = np.asarray(pose, dtype=np.float64)
-        result = _core.refine_pose(gaussians, camera, color, given, optimizer="gauss-newton")
-        refined = np.asarray(result["cam_from_world"], dtype=np.float64)
+        result = _core.refine_pose(gaussians, camera, color, given, options=options)
+        refined = np.asarray(result.cam_from_world, dtype=np.float64)
         render = _core.render(gaussians, camera, given)
         depths = render.depth[render.occupancy > 0.5]
         shift_m, shift_deg = pose_errors(refined, given)

@@ -49,7 +49,7 @@ def pose_recovery(
     refiner: str = "gauss-newton",
     seed: int = 0,
     downscale: float | None = None,
-    refine_options: dict | None = None,
+    refine_options: _core.RefineOptions | None = None,
     reinit: ReinitConfig | None = DEFAULT_REINIT,
 ) -> RecoveryRun:
     map_ = Map.load(map_dir).require("gaussians")
@@ -65,6 +65,9 @@ def pose_recovery(
     if not names:
         raise InputError(f"{map_dir}: the map has no query images to run the protocol on")
     gaussians = map_.gaussians
+    options = refine_options if refine_options is not None else _core.RefineOptions(optimizer=refiner)
+    if options.optimizer.value != refiner:
+        raise InputError(f"refine_options are for {options.optimizer.value!r} but the refiner is {refiner!r}")
     downscale = float(info.downscale if downscale is None else downscale)
     deltas = sample_preset(preset, len(names), seed, translation_scale=1.0 / scale)
     truth, starts, estimates, records, seconds = {}, {}, {}, [], []
@@ -76,21 +79,12 @@ def pose_recovery(
         initial, reinit_record = start, None
         if reinit is not None:
             initial, reinit_record = reinitialize(gaussians, i, color, start, reinit)
-        out = dict(
-            _core.refine_pose(
-                gaussians, camera_of(i), color, initial, optimizer=refiner, **(refine_options or {})
-            )
-        )
+        out = _core.refine_pose(gaussians, camera_of(i), color, initial, options=options)
         seconds.append(time.perf_counter() - t0)
         truth[name], starts[name] = frame.cam_from_world, start
-        estimates[name] = np.asarray(out["cam_from_world"], dtype=np.float64)
+        estimates[name] = np.asarray(out.cam_from_world, dtype=np.float64)
         records.append(
-            {
-                "name": name,
-                "status": out.get("status"),
-                "iterations": out.get("iterations"),
-                "reinit": reinit_record,
-            }
+            {"name": name, "status": out.status, "iterations": out.iterations, "reinit": reinit_record}
         )
     result = evaluate(estimates, truth, scale=scale)
     start_result = evaluate(starts, truth, scale=scale)
