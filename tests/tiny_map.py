@@ -19,10 +19,10 @@ FRAMES = [0, 10, 20, 30, 40]  # flat 7-Scenes split: 0, 20, 40 map, 10 and 30 ar
 QUERIES = ["frame-000010", "frame-000030"]
 
 
-def copy_dataset(dst: Path) -> Path:
+def copy_dataset(dst: Path, frames: list[int] = FRAMES) -> Path:
     dst.mkdir(parents=True)
     shutil.copy(DATA / "camera-intrinsics.txt", dst)
-    for i in FRAMES:
+    for i in frames:
         for suffix in (".color.jpg", ".depth.png", ".pose.txt"):
             shutil.copy(DATA / f"frame-{i:06d}{suffix}", dst)
     return dst
@@ -45,11 +45,13 @@ class World:
         return dst
 
 
-def make_world(root: Path) -> World:
-    dataset = copy_dataset(root / "dataset")
+def make_world(root: Path, frames: list[int] = FRAMES) -> World:
+    """``frames``: the redkitchen frame indices to copy (flat split: multiples of 20 map, the others are
+    queries)."""
+    dataset = copy_dataset(root / "dataset", frames)
     config = MapConfig(iterations=30, downscale=8, pseudo_views_per_pair=0, checkpoint_every=10)
     map_dir = root / "map"
     build_map(dataset, "7scenes", map_dir, config, split={}, dataset_options={})
     poses = root / "poses.txt"
-    write_poses(poses, {name: np.eye(4) for name in QUERIES})
+    write_poses(poses, {f"frame-{i:06d}": np.eye(4) for i in frames if i % 20})
     return World(root, dataset, map_dir, poses)

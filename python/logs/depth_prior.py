@@ -24,7 +24,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from logs import _core
+from logs.datasets.base import Intrinsics
 from logs.errors import InputError
+from logs.executor import Executor
 from logs.geometry import camera_center, camera_of
 
 if TYPE_CHECKING:
@@ -79,9 +81,14 @@ def depth_bounds(
 
 
 def mvs_priors(
-    views: Sequence[LoadedView], model: SparseModel, config: MvsConfig | None = None
+    views: Sequence[LoadedView],
+    model: SparseModel,
+    config: MvsConfig | None = None,
+    executor: Executor | None = None,
 ) -> list[tuple[np.ndarray, np.ndarray]]:
-    """(depth, confidence) of every mapping view by multi-view stereo (see the module docstring)."""
+    """(depth, confidence) of every mapping view by multi-view stereo (see the module docstring). With an
+    ``executor`` (`logs.executor`, e.g. Ray tasks) each view's plane sweep is one item of it (`sweep_view`)
+    and the consistency filter runs here after them: the same numbers as the all-views call."""
     config = config or MvsConfig()
     if len(views) < 2:
         raise InputError("multi-view stereo needs at least 2 mapping views")
@@ -92,14 +99,66 @@ def mvs_priors(
     options = {
         k: getattr(config, k) for k in ("num_planes", "window", "min_ncc") if getattr(config, k) is not None
     }
+    neighbours = neighbours_of(poses, min(config.neighbours, len(views) - 1), config.max_angle_deg)
+    if executor is not None:
+        jobs = [
+            SweepJob(
+                greys[i],
+                views[i].intrinsics,
+                poses[i],
+                [greys[j] for j in near],
+                [views[j].intrinsics for j in near],
+                [poses[j] for j in near],
+                bounds[i],
+                options,
+            )
+            for i, near in enumerate(neighbours)
+        ]
+        swept = executor(sweep_view, jobs, desc="mvs")
+        return _core.mvs_filter(
+            [depth for depth, _ in swept],
+            [confidence for _, confidence in swept],
+            [camera_of(v.intrinsics) for v in views],
+            poses,
+            neighbours,
+        )
     return _core.mvs_depth_all(
         greys,
         [camera_of(v.intrinsics) for v in views],
         poses,
-        neighbours_of(poses, min(config.neighbours, len(views) - 1), config.max_angle_deg),
+        neighbours,
         depth_min=[b[0] for b in bounds],
         depth_max=[b[1] for b in bounds],
         **options,
+    )
+
+
+@dataclass(frozen=True)
+class SweepJob:
+    """One view's plane sweep against its neighbours: what `sweep_view` needs, picklable (no core objects)."""
+
+    grey: np.ndarray  # [H, W] float32
+    intrinsics: Intrinsics
+    cam_from_world: np.ndarray  # [4, 4]
+    source_greys: list[np.ndarray]
+    source_intrinsics: list[Intrinsics]
+    source_poses: list[np.ndarray]
+    bounds: tuple[float, float]  # (depth_min, depth_max)
+    options: dict  # num_planes, window, min_ncc when set
+
+
+def sweep_view(job: SweepJob) -> tuple[np.ndarray, np.ndarray]:
+    """(depth [H, W], confidence [H, W]) of one view by the core's plane sweep, before the consistency filter."""
+    return _core.mvs_depth(
+        job.grey,
+        camera_of(job.intrinsics),
+        job.cam_from_world,
+        job.source_greys,
+        [camera_of(k) for k in job.source_intrinsics],
+        job.source_poses,
+        depth_min=job.bounds[0],
+        depth_max=job.bounds[1],
+        **job.options,
     )
 
 

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from logs import _core
+from logs import _core, distributed
 from logs.alignment import Anchors
 from logs.coarse import CoarseConfig, CoarseLocalizer, CoarseResult
 from logs.confidence import Evidence, gather_evidence, photometric_fit
@@ -408,9 +408,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="continue an interrupted batch: skip the queries already in --diagnostics (same map and settings)",
     )
+    distributed.add_localize_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.ray is not None:
+        distributed.require_ray()  # before any work: without Ray installed, one line and status 2
     check_distinct(
         {"--out": args.out, "--diagnostics": args.diagnostics},
         inputs={"query list": args.query_list},
@@ -445,7 +448,10 @@ def run(args: argparse.Namespace) -> int:
     if skipped:
         print(f"resuming: {skipped} of {len(frames)} queries are done already")
     writer.write()  # the outputs exist (and are valid) from the start
-    localize_all(localizer, frames, writer)
+    if args.ray is not None:  # the same queries, config and writer, on Ray actors (logs.distributed)
+        distributed.localize_with_args(args, localizer, frames, writer)
+    else:
+        localize_all(localizer, frames, writer)
     records = writer.sorted_records()
     failed = [r for r in records if r.get("status") != "ok"]
     print(f"{len(records) - len(failed)} of {len(records)} queries localized; poses written to {args.out}")

@@ -34,7 +34,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from tqdm import tqdm
 
-from logs import _core
+from logs import _core, distributed
 from logs.alignment import map_optimal_poses
 from logs.datasets import load_dataset, select_split
 from logs.datasets.base import Frame, Intrinsics
@@ -42,6 +42,7 @@ from logs.datasets.images import load_color, load_depth, load_frame
 from logs.depth_prior import MvsConfig, mvs_priors, sparse_priors, split_prior
 from logs.errors import InputError, Terminated
 from logs.evaluate import pose_errors
+from logs.executor import Executor
 from logs.features import load_features
 from logs.fileio import directory_kind, is_inside, read_json, read_text, write_json
 from logs.geometry import SH_C0, camera_of, warp_depth
@@ -247,11 +248,18 @@ def rendered_depth(gaussians: _core.Gaussians, view: LoadedView, min_occupancy: 
     return np.where(opaque, r.depth / np.maximum(r.occupancy, 1e-6), 0.0).astype(np.float32)
 
 
-def add_geometric_priors(views: list[LoadedView], model: SparseModel, config: MapConfig, work: Path) -> dict:
+def add_geometric_priors(
+    views: list[LoadedView],
+    model: SparseModel,
+    config: MapConfig,
+    work: Path,
+    executor: Executor | None = None,
+) -> dict:
     """With ``depth = "mvs"`` or ``"sparse"``, give each view its metric depth (for the L1 loss) and prior (for
-    the Pearson loss) from geometry (`logs.depth_prior`); returns what was done (for map.json)."""
+    the Pearson loss) from geometry (`logs.depth_prior`; ``executor`` runs the per-view sweeps); returns what
+    was done (for map.json)."""
     if config.depth == "mvs":
-        priors = mvs_priors(views, model, MvsConfig(confidence=config.mvs_confidence))
+        priors = mvs_priors(views, model, MvsConfig(confidence=config.mvs_confidence), executor)
         for view, (depth, confidence) in zip(views, priors, strict=True):
             view.depth, view.prior = split_prior(depth, confidence, config.mvs_confidence)
     elif config.depth == "sparse":
@@ -421,11 +429,14 @@ def build_map(
     split: dict,
     dataset_options: dict,
     resume: bool = False,
+    executor: Executor | None = None,
 ) -> MapInfo:
     """The whole `logs map` pipeline; returns the written MapInfo.
 
     Nothing is written before the inputs and the output were checked: ``out`` may only be absent, an empty
-    folder or a map directory `logs map` wrote (`Map.output`), and no input may lie inside it.
+    folder or a map directory `logs map` wrote (`Map.output`), and no input may lie inside it. ``executor``
+    (`logs.executor`, e.g. Ray tasks with `logs map --ray`) runs the per-image stages: SIFT extraction and the
+    multi-view-stereo sweeps; training and everything else run here.
     """
     config.check()
     output = Map.output(out)
@@ -458,12 +469,12 @@ def build_map(
 
     t0 = time.perf_counter()
     sensor_points = config.depth_points and config.depth == "sensor"
-    model = triangulate(mapping, work, SfmConfig(depth_points=sensor_points))
+    model = triangulate(mapping, work, SfmConfig(depth_points=sensor_points), executor=executor)
     build_retrieval_index(work)
     timings["sfm"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    prior_stats = add_geometric_priors(views, model, config, work)
+    prior_stats = add_geometric_priors(views, model, config, work, executor)
     timings["depth_prior"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -585,6 +596,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="continue an interrupted run from its checkpoint (same inputs and settings, else refused)",
     )
     parser.add_argument("--seed", type=int, default=0)
+    distributed.add_map_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -617,9 +629,17 @@ def run(args: argparse.Namespace) -> int:
             raise InputError("--fx applies to the 7scenes format only")
         options["intrinsics"] = (args.fx, args.fx, 320.0, 240.0)
     try:
-        info = build_map(
-            args.path, args.format, args.out, config, split=split, dataset_options=options, resume=args.resume
-        )
+        with distributed.map_executor(args) as executor:  # None without --ray
+            info = build_map(
+                args.path,
+                args.format,
+                args.out,
+                config,
+                split=split,
+                dataset_options=options,
+                resume=args.resume,
+                executor=executor,
+            )
     except (KeyboardInterrupt, Terminated):
         partial = Map.output(args.out).partial
         if (partial / CHECKPOINT / CHECKPOINT_STATE).is_file():

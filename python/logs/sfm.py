@@ -30,6 +30,7 @@ import tempfile
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +40,7 @@ from tqdm import tqdm
 from .datasets.base import Frame, Intrinsics
 from .datasets.images import decode_image, load_frame_depth
 from .errors import InputError
+from .executor import Executor
 from .features import (
     Features,
     SiftConfig,
@@ -127,8 +129,10 @@ def triangulate(
     out_dir: str | os.PathLike[str],
     config: SfmConfig | None = None,
     features: Mapping[str, Features] | None = None,
+    executor: Executor | None = None,
 ) -> SparseModel:
-    """Triangulate the mapping frames with their poses fixed; see the module docstring."""
+    """Triangulate the mapping frames with their poses fixed; see the module docstring. ``executor`` runs the
+    SIFT extraction (`extract_features`)."""
     config = config or SfmConfig()
     _check_config(config)
     frames = list(frames)
@@ -143,7 +147,7 @@ def triangulate(
 
     t0 = time.perf_counter()
     if features is None:
-        features = extract_features(frames, config.sift, config.progress)
+        features = extract_features(frames, config.sift, config.progress, executor)
     missing = [n for n in names if n not in features]
     if missing:
         raise InputError(f"features missing for {len(missing)} frames, e.g. {missing[0]!r}")
@@ -205,20 +209,33 @@ def load_sparse_model(map_dir: str | os.PathLike[str]) -> SparseModel:
 
 
 def extract_features(
-    frames: Sequence[Frame], config: SiftConfig | None = None, progress: bool = True
+    frames: Sequence[Frame],
+    config: SiftConfig | None = None,
+    progress: bool = True,
+    executor: Executor | None = None,
 ) -> dict[str, Features]:
-    """SIFT features of each frame's image, keyed by frame name, in frame order."""
+    """SIFT features of each frame's image, keyed by frame name, in frame order; with an ``executor``
+    (`logs.executor`, e.g. Ray tasks) the frames are handed to it, else they run in a plain loop here."""
+    if executor is not None:
+        frames = list(frames)
+        found = executor(partial(frame_features, config=config), frames, desc="sift")
+        return {frame.name: features for frame, features in zip(frames, found, strict=True)}
     out: dict[str, Features] = {}
     for frame in tqdm(frames, desc="sift", disable=not progress, leave=False):
-        image = read_grey(frame.image_path)
-        h, w = image.shape
-        if (w, h) != (frame.intrinsics.width, frame.intrinsics.height):
-            raise InputError(
-                f"{frame.name}: image is {w}x{h} but intrinsics say "
-                f"{frame.intrinsics.width}x{frame.intrinsics.height}"
-            )
-        out[frame.name] = extract_sift(image, config)
+        out[frame.name] = frame_features(frame, config)
     return out
+
+
+def frame_features(frame: Frame, config: SiftConfig | None = None) -> Features:
+    """SIFT features of one frame's image (its size checked against its intrinsics)."""
+    image = read_grey(frame.image_path)
+    h, w = image.shape
+    if (w, h) != (frame.intrinsics.width, frame.intrinsics.height):
+        raise InputError(
+            f"{frame.name}: image is {w}x{h} but intrinsics say "
+            f"{frame.intrinsics.width}x{frame.intrinsics.height}"
+        )
+    return extract_sift(image, config)
 
 
 def select_pairs(frames: Sequence[Frame], config: SfmConfig | None = None) -> list[tuple[int, int]]:
