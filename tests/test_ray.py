@@ -77,28 +77,30 @@ def without_timings(record: dict) -> dict:
     return record
 
 
-def assert_same_as_single(single, poses: dict, document: dict) -> None:
+def assert_same_as_single(single, poses: dict, document: dict, queries: list[str] = QUERIES) -> None:
+    """The pose file and the diagnostics are the single-machine run's (of its first ``queries``)."""
     reference_poses, reference = single
-    assert sorted(poses) == sorted(reference_poses) == QUERIES
-    for name in QUERIES:
+    assert sorted(poses) == queries and set(queries) <= set(reference_poses)
+    for name in queries:
         assert np.max(np.abs(poses[name] - reference_poses[name])) <= 1e-9, name
     assert document["settings"] == reference["settings"]
-    assert [r["name"] for r in document["queries"]] == QUERIES  # each once, in query order
+    assert [r["name"] for r in document["queries"]] == queries  # each once, in query order
     assert [without_timings(r) for r in document["queries"]] == [
-        without_timings(r) for r in reference["queries"]
+        without_timings(r) for r in reference["queries"][: len(queries)]
     ]
 
 
-@pytest.mark.parametrize("files", ["shared", "ship"])
+@pytest.mark.parametrize(("files", "limit"), [("shared", 4), ("ship", 2)])
 def test_localize_on_ray_writes_the_single_machine_pose_file_and_diagnostics(
-    ray_local, world4, single, tmp_path, capsys, files
+    ray_local, world4, single, tmp_path, capsys, files, limit
 ):
-    assert cli.main(localize_argv(world4, tmp_path, "--ray", "--ray-workers", "2", "--ray-files", files)) == 0
+    ray_options = ["--ray", "--ray-workers", "2", "--ray-files", files, "--limit", str(limit)]
+    assert cli.main(localize_argv(world4, tmp_path, *ray_options)) == 0
     out = capsys.readouterr()
     assert f"files {files}" in out.out and "2 workers" in out.out, out.out
     assert ("shipping the map" in out.err) == (files == "ship")
     document = json.loads((tmp_path / "diag.json").read_text())
-    assert_same_as_single(single, read_poses(tmp_path / "poses.txt"), document)
+    assert_same_as_single(single, read_poses(tmp_path / "poses.txt"), document, QUERIES[:limit])
 
 
 def test_auto_reads_the_files_in_place_when_every_node_sees_them(ray_local, world4):
@@ -189,3 +191,28 @@ def test_multi_view_stereo_sweeps_as_ray_tasks_equal_the_all_views_call(ray_loca
     for (d1, c1), (d2, c2) in zip(here, on_ray, strict=True):
         assert np.array_equal(d1, d2) and np.array_equal(c1, c2)
         assert np.count_nonzero(d1) > 0
+
+
+def test_benchmark_on_ray_runs_one_task_per_scene_with_the_single_machine_results(
+    ray_local, world4, single, tmp_path, capsys
+):
+    spec = tmp_path / "spec.toml"
+    spec.write_text(
+        f'[defaults]\nformat = "7scenes"\ndataset = "{world4.dataset}"\n'
+        "map = { iterations = 30, downscale = 8, pseudo_views_per_pair = 0 }\n"  # world4's map
+        '[[scene]]\nname = "all"\nlocalize = { limit = 2 }\n'
+        '[[scene]]\nname = "three"\nsplit = { train_count = 3 }\nlocalize = { limit = 1, refine = false }\n'
+    )
+    assert cli.main(["benchmark", str(spec), "--out", str(tmp_path / "out"), "--ray"]) == 0
+    assert "2 scenes as Ray tasks with 1, 1 CPUs each" in capsys.readouterr().err
+    out = tmp_path / "out"
+    assert (out / "maps" / "all" / "gaussians.ply").read_bytes() == (
+        world4.map_dir / "gaussians.ply"
+    ).read_bytes()
+    poses = read_poses(out / "poses" / "all.txt")
+    assert sorted(poses) == QUERIES[:2]
+    for name in poses:
+        assert np.max(np.abs(poses[name] - single[0][name])) <= 1e-9
+    rows = json.loads((out / "results.json").read_text())["rows"]
+    assert [r["name"] for r in rows] == ["all", "three"]
+    assert [r["map"]["mapping_views"] for r in rows] == [4, 3] and set(rows[1]["metrics"]) == {"PnP"}

@@ -34,6 +34,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("logs.evaluate_cli", "pose file + ground truth -> metrics table, CSV, JSON, report"),
     "render": ("logs.render_cli", "map + pose -> PNG (colour, depth or occupancy)"),
     "demo": ("logs.demo", "the whole pipeline on a built-in synthetic scene"),
+    "benchmark": ("logs.benchmark", "a spec of scenes and splits -> maps, poses and one table of results"),
 }
 
 

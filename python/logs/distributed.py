@@ -616,9 +616,9 @@ def run_tasks(
     remote = ray.remote(_apply)
     fn_ref = ray.put(fn)
     refs = {
-        remote.options(num_cpus=c, max_retries=max_retries, runtime_env={"env_vars": worker_env(c)}).remote(
-            fn_ref, item
-        ): i
+        remote.options(
+            name=desc, num_cpus=c, max_retries=max_retries, runtime_env={"env_vars": worker_env(c)}
+        ).remote(fn_ref, item): i
         for i, (item, c) in enumerate(zip(items, cpus, strict=True))
     }
     from tqdm import tqdm
