@@ -1,6 +1,6 @@
-"""`logs benchmark` on one machine: a spec of the tiny real dataset maps, localizes and evaluates it, its row is
-what `logs eval` says of the files it wrote, ``--resume`` keeps finished rows, and bad specs are refused in one
-line before any work."""
+"""`logs benchmark` on one machine: a spec of the tiny real dataset maps, localizes and evaluates it, its row
+is what `logs eval` says of the files it wrote, ``--resume`` keeps finished rows, and bad specs are refused in
+one line before any work."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
-"""The per-item executor hook (`logs.executor`) and the Ray option without Ray: a stage run through an executor
-gives the numbers of its own loop, the single-machine path never imports Ray, and ``--ray`` without Ray
-installed ends with one line saying how to install it (status 2, nothing written). No Ray needed."""
+"""The per-item executor hook (`logs.executor`) and the Ray option without Ray: a stage run through an
+executor gives the numbers of its own loop, the single-machine path never imports Ray, and ``--ray`` without
+Ray installed ends with one line saying how to install it (status 2, nothing written). No Ray needed."""
 
 from __future__ import annotations
 

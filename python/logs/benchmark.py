@@ -1,15 +1,15 @@
-"""`logs benchmark`: map, localize and evaluate a list of scenes and splits from one spec file, and write one table.
+"""`logs benchmark`: map, localize and evaluate the scenes and splits of one spec file, and write one table.
 
-The way to reproduce a table of results (e.g. every scene of 7-Scenes and Cambridge Landmarks): each row of the
-spec is one scene with its split; the command maps it (`logs.mapping.build_map`), localizes its queries
+The way to reproduce a table of results (e.g. every scene of 7-Scenes and Cambridge Landmarks): each row of
+the spec is one scene with its split; the command maps it (`logs.mapping.build_map`), localizes its queries
 (`logs.localize`, the queries `logs localize --dataset` would take), evaluates them against the dataset's
-ground truth (`logs.evaluate_cli.evaluate_poses`, PnP and refined, as `logs eval` does) and adds its row to the
-table. Without ``--ray`` the scenes run one after the other here; with ``--ray [ADDRESS]`` each scene is one Ray
-task (`logs.distributed.run_tasks`) with its own CPUs (the spec's ``cpus``, else its share of the cluster:
-cluster CPUs / scenes, at most one node's), in which mapping and localization run as on one machine. The
-datasets must be at the same path on every node; the rows, pose files and diagnostics come back to this
-machine and are written here, the maps are written by the tasks under ``--out`` (shared storage keeps them in
-one place).
+ground truth (`logs.evaluate_cli.evaluate_poses`, PnP and refined, as `logs eval` does) and adds its row to
+the table. Without ``--ray`` the scenes run one after the other here; with ``--ray [ADDRESS]`` each scene is
+one Ray task (`logs.distributed.run_tasks`) with its own CPUs (the spec's ``cpus``, else its share of the
+cluster: cluster CPUs / scenes, at most one node's), in which mapping and localization run as on one machine.
+The datasets must be at the same path on every node; the rows, pose files and diagnostics come back to this
+machine and are written here, the maps are written by the tasks under ``--out`` (shared storage keeps them
+in one place).
 
 Spec (TOML, or JSON with the same structure; relative paths are relative to the spec file)::
 
@@ -527,8 +527,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         nargs="?",
         const=distributed.LOCAL,
         metavar="ADDRESS",
-        help=f"one Ray task per scene ({distributed.INSTALL_HINT}): no ADDRESS starts a local Ray instance, `auto` or "
-        "HOST:PORT joins a running cluster",
+        help=f"one Ray task per scene ({distributed.INSTALL_HINT}): no ADDRESS starts a local Ray instance, "
+        "`auto` or HOST:PORT joins a running cluster",
     )
 
 

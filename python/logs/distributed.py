@@ -1,14 +1,16 @@
-"""Scale-out on Ray (the optional extra ``pip install '.[ray]'``): batch localization on actors that each hold the
-map once, and Ray tasks for per-image mapping stages and for one scene each of a benchmark (`logs.benchmark`).
+"""Scale-out on Ray (the optional extra ``pip install '.[ray]'``): batch localization on actors that each hold
+the map once, and Ray tasks for the per-image mapping stages and for the scenes of a benchmark
+(`logs.benchmark`).
 
 Only this module imports Ray, and only when a ``--ray`` option (or one of its functions) is used: the
 single-machine path never imports it. Without Ray installed, ``--ray`` ends the command with one line saying
 ``pip install '.[ray]'`` (status 2), before any work.
 
-Where it runs (``--ray [ADDRESS]``, `connect`): no address (or ``local``) starts a local Ray instance for the run
-and stops it afterwards; ``auto`` joins the cluster this machine belongs to (``ray start --head`` /
-``ray start --address ...`` ran here), ``HOST:PORT`` the cluster whose head listens there, ``ray://HOST:10001``
-one through Ray Client. Every node needs the same logs build installed (results are compared across machines).
+Where it runs (``--ray [ADDRESS]``, `connect`): no address (or ``local``) starts a local Ray instance for the
+run and stops it afterwards; ``auto`` joins the cluster this machine belongs to (``ray start --head`` or
+``ray start --address ...`` ran here), ``HOST:PORT`` the cluster whose head listens there,
+``ray://HOST:10001`` one through Ray Client. Every node needs the same logs build installed in the Python it
+runs Ray with (a worker whose ``logs.__version__`` differs from the driver's is refused).
 
 Batch localization (`localize_on_ray`, ``logs localize ... --ray``):
 - ``--ray-workers N`` actors (`LocalizerWorker`), each with ``--ray-cpus-per-worker C`` CPUs (default 1; the
@@ -309,8 +311,8 @@ class LocalizerWorker:
                 shutil.rmtree(folder, ignore_errors=True)
         if map_json_digest(Path(source)) != map_json_sha256:
             raise InputError(
-                f"{socket.gethostname()}: the map.json at {source} is not the driver's (another copy of the map?); "
-                "use --ray-files ship"
+                f"{socket.gethostname()}: the map.json at {source} is not the driver's (another copy of the "
+                "map?); use --ray-files ship"
             )
         return Localizer(Path(source), config)
 
@@ -403,8 +405,8 @@ def localize_on_ray(
     workers = max(1, min(workers, len(todo))) if todo else 0
     if workers * options.cpus_per_worker > total_cpus:
         print(
-            f"ray: note: {workers} workers x {options.cpus_per_worker} CPUs > the cluster's {total_cpus} CPUs; "
-            "the others start when the cluster has room",
+            f"ray: note: {workers} workers x {options.cpus_per_worker} CPUs > the cluster's {total_cpus} "
+            "CPUs; the others start when the cluster has room",
             file=sys.stderr,
         )
     stats.workers = workers
@@ -463,8 +465,8 @@ def localize_on_ray(
             if not ready:
                 if not stats.hosts and time.perf_counter() - waited_since > 60.0:
                     print(
-                        f"ray: still waiting for a worker to start (each needs {options.cpus_per_worker} CPU(s) "
-                        "and loads the map)",
+                        "ray: still waiting for a worker to start (each needs "
+                        f"{options.cpus_per_worker} CPU(s) and loads the map)",
                         file=sys.stderr,
                     )
                     waited_since = time.perf_counter()
@@ -529,8 +531,8 @@ def localize_on_ray(
     stats.wall_s = time.perf_counter() - started
     if abandoned:
         raise LogsError(
-            f"{len(abandoned)} queries were not localized: their Ray worker died {options.max_attempts} times "
-            f"on each ({', '.join(abandoned[:5])}); the others are written, --resume retries these"
+            f"{len(abandoned)} queries were not localized: their Ray worker died {options.max_attempts} "
+            f"times on each ({', '.join(abandoned[:5])}); the others are written, --resume retries these"
         )
     return stats
 
@@ -548,8 +550,8 @@ def add_localize_arguments(parser: argparse.ArgumentParser) -> None:
         nargs="?",
         const=LOCAL,
         metavar="ADDRESS",
-        help="spread the queries over Ray actors: no ADDRESS starts a local Ray instance, `auto` or HOST:PORT "
-        "(or ray://HOST:PORT) joins a running cluster; give it after the map directory",
+        help="spread the queries over Ray actors: no ADDRESS starts a local Ray instance, `auto` or "
+        "HOST:PORT (or ray://HOST:PORT) joins a running cluster; give it after the map directory",
     )
     group.add_argument(
         "--ray-workers", type=positive_int, help="actors, each holding the map (default: fill the cluster)"
@@ -608,9 +610,10 @@ def run_tasks(
     desc: str = "ray",
     max_retries: int = 2,
 ) -> Iterator[tuple[int, R]]:
-    """``(index, fn(items[index]))`` as the Ray tasks finish (one task per item, ``num_cpus`` each or per item,
-    the core's threads set to match); Ray retries a task whose worker dies ``max_retries`` times. Ray must be
-    connected. An error of a task stops the run (its cause re-raised: one line for a user's error)."""
+    """``(index, fn(items[index]))`` as the Ray tasks finish (one task per item, with ``num_cpus`` CPUs each,
+    or per item, the core's threads set to match); Ray retries a task whose worker dies ``max_retries``
+    times. Ray must be connected. An error of a task stops the run (its cause re-raised: one line for a
+    user's error) and cancels the tasks still running."""
     ray = require_ray()
     cpus = [num_cpus] * len(items) if isinstance(num_cpus, int) else list(num_cpus)
     remote = ray.remote(_apply)
@@ -665,9 +668,9 @@ def add_map_arguments(parser: argparse.ArgumentParser) -> None:
         nargs="?",
         const=LOCAL,
         metavar="ADDRESS",
-        help="run the per-image stages (SIFT, multi-view stereo) as Ray tasks; training stays here. No ADDRESS "
-        "starts a local Ray instance, `auto` or HOST:PORT joins a running cluster (the dataset must be at "
-        "the same path on every node)",
+        help="run the per-image stages (SIFT, multi-view stereo) as Ray tasks; training stays here. No "
+        "ADDRESS starts a local Ray instance, `auto` or HOST:PORT joins a running cluster (the dataset "
+        "must be at the same path on every node)",
     )
     group.add_argument(
         "--ray-cpus-per-task", type=positive_int, default=1, help="CPUs per per-image task (default 1)"

@@ -1,8 +1,8 @@
-"""How a per-item stage runs its items: the `Executor` hook of the stages that do the same work for every image
-independently (SIFT extraction in `logs.sfm.extract_features`, the plane sweeps of `logs.depth_prior`).
+"""How a per-item stage runs its items: the `Executor` hook of the stages that do the same work for every
+image independently (SIFT extraction in `logs.sfm.extract_features`, the plane sweeps of `logs.depth_prior`).
 
-An executor is called as ``executor(fn, items, desc=...)`` and returns ``[fn(item) for item in items]``, in the
-order of ``items``; ``desc`` names the stage for its progress display. `serial` is that plain loop (with a
+An executor is called as ``executor(fn, items, desc=...)`` and returns ``[fn(item) for item in items]``, in
+the order of ``items``; ``desc`` names the stage for its progress display. `serial` is that plain loop (with a
 progress bar); `logs.distributed.RayExecutor` runs each item as a Ray task. Stages called without an executor
 keep their own loop, so the single-machine path is the code it always was. ``fn`` must be picklable (a
 module-level function, or a `functools.partial` of one) and so must the items and the results, for executors
