@@ -35,6 +35,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "render": ("logs.render_cli", "map + pose -> PNG (colour, depth or occupancy)"),
     "demo": ("logs.demo", "the whole pipeline on a built-in synthetic scene"),
     "benchmark": ("logs.benchmark", "a spec of scenes and splits -> maps, poses and one table of results"),
+    "view": ("logs.view", "map + poses -> 3D view in the browser (viser): splats, cameras, errors"),
 }
 
 
