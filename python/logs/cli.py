@@ -36,6 +36,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("logs.demo", "the whole pipeline on a built-in synthetic scene"),
     "benchmark": ("logs.benchmark", "a spec of scenes and splits -> maps, poses and one table of results"),
     "view": ("logs.view", "map + poses -> 3D view in the browser (viser): splats, cameras, errors"),
+    "bench": ("logs.bench", "time rendering, backward passes and refiner iterations (table, JSON)"),
 }
 
 

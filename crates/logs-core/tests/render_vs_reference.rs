@@ -4,6 +4,7 @@
 mod common;
 
 use common::{random_pose, small_camera};
+use logs_core::render::rasterize::splat_alpha;
 use logs_core::render::reference::render_reference;
 use logs_core::render::{render, RenderSettings};
 use logs_core::synthetic::{random_scene, SceneSpec};
@@ -112,5 +113,58 @@ fn render_is_identical_for_any_thread_count() {
     let one = run(1);
     for threads in [2, 3, 8] {
         assert!(run(threads) == one, "{threads} threads changed the image");
+    }
+}
+
+#[test]
+fn tile_lists_and_masks_cover_every_pixel_a_splat_reaches() {
+    // Round, elongated (up to 1000:1), huge and tiny splats, partly off screen, on an odd-sized image.
+    let camera = Camera::new(70.0, 66.0, 37.3, 21.1, 75, 53).unwrap();
+    for seed in 0..6 {
+        let pose = random_pose(seed);
+        let spec = SceneSpec {
+            count: 300,
+            sh_degree: 0,
+            depth: (0.3, 6.0),
+            log_scale: (-5.0, 0.5),
+            raw_opacity: (-5.0, 8.0),
+            sh_rest: 0.0,
+        };
+        let mut g = random_scene(seed + 40, &spec, &camera, &pose);
+        for i in (0..g.len()).step_by(4) {
+            g.log_scales[i] = [-6.0, 0.9, -6.0];
+        }
+        let (_, state) = render(&g, &camera, &pose, &RenderSettings::default());
+        let bins = &state.bins;
+        let (mut listed, mut reached) = (0, 0);
+        for t in 0..bins.num_tiles() {
+            let (tx, ty) = (t as u32 % bins.tiles_x, t as u32 / bins.tiles_x);
+            let entries: std::collections::HashMap<u32, u32> =
+                bins.tile(t).iter().copied().zip(bins.tile_masks(t).iter().copied()).collect();
+            listed += entries.len();
+            for (i, s) in state.splats.iter().enumerate() {
+                if !s.is_visible() {
+                    continue;
+                }
+                for r in 0..16 {
+                    for col in 0..16 {
+                        let (px, py) = (tx * 16 + col, ty * 16 + r);
+                        if px >= camera.width || py >= camera.height {
+                            continue;
+                        }
+                        if splat_alpha(s, px as f32 + 0.5, py as f32 + 0.5).is_some() {
+                            reached += 1;
+                            let bit = 16 * (col / 8) + r;
+                            let mask = entries.get(&(i as u32)).copied().unwrap_or(0);
+                            assert!(
+                                mask >> bit & 1 == 1,
+                                "seed {seed}: splat {i} reaches pixel ({px}, {py}) of tile {t}"
+                            );
+                        }
+                    }
+                }
+            }
+        }
+        assert!(reached > 10_000 && listed > 1_000, "seed {seed}: {reached} pixel hits, {listed} entries");
     }
 }

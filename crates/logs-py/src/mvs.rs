@@ -171,7 +171,7 @@ pub fn mvs_depth<'py>(
     let map = py
         .detach(|| {
             let reference = PosedImage { camera: ref_camera.inner, cam_from_world: ref_pose, grey: &ref_grey };
-            mvs::sweep(&reference, &views(&src_greys, &src_geometry), &options)
+            crate::pool::install(|| mvs::sweep(&reference, &views(&src_greys, &src_geometry), &options))
         })
         .py_err(py)?;
     map_to_numpy(py, map)
@@ -221,7 +221,11 @@ pub fn mvs_depth_all<'py>(
         support_relative_depth,
     );
     let (filtered, _) = py
-        .detach(|| mvs::depth_all(&views(&greys, &geometry), &neighbours, Some(&ranges), &options, &consistency))
+        .detach(|| {
+            crate::pool::install(|| {
+                mvs::depth_all(&views(&greys, &geometry), &neighbours, Some(&ranges), &options, &consistency)
+            })
+        })
         .py_err(py)?;
     filtered.into_iter().map(|m| map_to_numpy(py, m)).collect()
 }
@@ -277,6 +281,7 @@ pub fn mvs_filter<'py>(
         min_support,
         support_relative_depth,
     );
-    let filtered = py.detach(|| mvs::filter(&geometry, &maps, &neighbours, &consistency)).py_err(py)?;
+    let filtered =
+        py.detach(|| crate::pool::install(|| mvs::filter(&geometry, &maps, &neighbours, &consistency))).py_err(py)?;
     filtered.into_iter().map(|m| map_to_numpy(py, m)).collect()
 }
