@@ -3,21 +3,24 @@ the single-machine path (`localize_all`, the core's default thread count), then 
 local Ray instance per configuration (workers x CPUs each, e.g. 1x2, 1x1, 2x1), on the same map and queries.
 
     python scripts/bench_ray.py MAP_DIR DATASET --format 7scenes [--limit 20] [--configs 1x2,1x1,2x1]
-        [--ray-cpus 2] [--json OUT.json]
+        [--ray-cpus 2] [--rounds R] [--json OUT.json]
 
-Per configuration: start-up (Ray start, then until the first worker has loaded the map; for the single-machine
-path the map load), the batch (first query to last result), queries per second over the batch and end to end,
+Per configuration: start-up (the driver's map load and Ray start, then until the first worker has loaded the
+map; for the single-machine path its map load), the batch (first query to last result), queries per second over the batch and end to end,
 the sum of the per-query times (`timings.total` of the records), and the overhead per query: the worker
 time not spent in `Localizer.localize_frame` ((workers x batch - sum of per-query times) / queries). The load
-average is printed before and after each configuration: on a shared machine the absolute numbers are under
-that load.
-Every configuration's poses are compared with the single-machine run's.
+average (1 minute) is printed before and after each configuration: on a shared machine the absolute numbers
+are under that load. ``--rounds R`` runs the whole sequence R times, interleaved, and prints the medians over
+the rounds (``--json`` keeps every run).
+Every configuration's poses are compared with the single-machine run's: the largest difference of a pose-matrix
+entry (it must be at most 1e-9; the script stops otherwise) and whether the pose file is byte-identical.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -28,6 +31,8 @@ from logs.distributed import RayOptions, connect, localize_on_ray
 from logs.fileio import write_json
 from logs.localize import LocalizeConfig, Localizer, ResultWriter, localize_all, query_frames_from_dataset
 from logs.poses import read_poses
+
+POSE_TOLERANCE = 1e-9
 
 
 def load() -> list[float]:
@@ -53,6 +58,7 @@ def run_single(map_dir: Path, frames: list, out: Path) -> dict:
         "batch_s": batch,
         "end_to_end_s": time.perf_counter() - t0,
         "per_query_sum_s": sum(r["timings"]["total"] for r in records),
+        "median_query_s": statistics.median(r["timings"]["total"] for r in records),
         "queries": len(records),
         "load_before": load_before,
         "load_after": load(),
@@ -85,10 +91,30 @@ def run_ray(map_dir: Path, frames: list, out: Path, workers: int, cpus: int, ray
         "batch_s": stats.wall_s - stats.startup_s,
         "end_to_end_s": time.perf_counter() - t0,
         "per_query_sum_s": sum(r["timings"]["total"] for r in records),
+        "median_query_s": statistics.median(r["timings"]["total"] for r in records),
         "queries": len(records),
         "load_before": load_before,
         "load_after": load(),
     }
+
+
+def pose_difference(rows: list[dict]) -> str:
+    if "max_pose_difference" not in rows[0]:
+        return "(reference)"
+    same = ", file identical" if all(r["pose_file_identical"] for r in rows) else ""
+    return f"{max(r['max_pose_difference'] for r in rows):.1e}{same}"
+
+
+def compare(row: dict, out: Path, base: Path, reference: dict) -> None:
+    poses = read_poses(out / "poses.txt")
+    if sorted(poses) != sorted(reference):
+        raise SystemExit(f"{row['config']}: other queries in the pose file than the single-machine run's")
+    row["max_pose_difference"] = max(float(np.max(np.abs(poses[n] - reference[n]))) for n in poses)
+    if not row["max_pose_difference"] <= POSE_TOLERANCE:
+        raise SystemExit(
+            f"{row['config']}: poses differ from the single-machine run's by {row['max_pose_difference']}"
+        )
+    row["pose_file_identical"] = (out / "poses.txt").read_bytes() == (base / "poses.txt").read_bytes()
 
 
 def main() -> None:
@@ -99,42 +125,62 @@ def main() -> None:
     parser.add_argument("--limit", type=int, default=20)
     parser.add_argument("--configs", default="1x2,1x1,2x1", help="WORKERSxCPUS, comma-separated")
     parser.add_argument("--ray-cpus", type=int, default=os.cpu_count(), help="CPUs of the local Ray instance")
+    parser.add_argument(
+        "--rounds", type=int, default=1, help="run every configuration this many times, interleaved (medians)"
+    )
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     info = Localizer(args.map_dir, LocalizeConfig(refine=False)).info
     frames = query_frames_from_dataset(args.dataset, args.format, None, info)[: args.limit]
+    configs = [tuple(int(v) for v in c.split("x")) for c in args.configs.split(",")]
     rows = []
     with tempfile.TemporaryDirectory(prefix="bench-ray-") as tmp:
-        base = Path(tmp) / "single"
-        base.mkdir()
-        rows.append(run_single(args.map_dir, frames, base))
-        reference = read_poses(base / "poses.txt")
-        for config in args.configs.split(","):
-            workers, cpus = (int(v) for v in config.split("x"))
-            out = Path(tmp) / config
-            out.mkdir()
-            row = run_ray(args.map_dir, frames, out, workers, cpus, args.ray_cpus)
-            poses = read_poses(out / "poses.txt")
-            assert sorted(poses) == sorted(reference), config
-            row["max_pose_difference"] = max(float(np.max(np.abs(poses[n] - reference[n]))) for n in poses)
-            rows.append(row)
+        reference_dir = None
+        reference: dict = {}
+        for round_ in range(args.rounds):
+            base = Path(tmp) / f"single-{round_}"
+            base.mkdir()
+            row = run_single(args.map_dir, frames, base)
+            if reference_dir is None:
+                reference_dir, reference = base, read_poses(base / "poses.txt")
+            else:
+                compare(row, base, reference_dir, reference)
+                row.pop("max_pose_difference"), row.pop("pose_file_identical")
+            rows.append({**row, "round": round_})
+            for workers, cpus in configs:
+                out = Path(tmp) / f"{workers}x{cpus}-{round_}"
+                out.mkdir()
+                row = run_ray(args.map_dir, frames, out, workers, cpus, args.ray_cpus)
+                compare(row, out, reference_dir, reference)
+                rows.append({**row, "round": round_})
+            print(f"round {round_ + 1} of {args.rounds} done, load {load()}", flush=True)
     for row in rows:
         n, batch = row["queries"], row["batch_s"]
         row["queries_per_s_batch"] = n / batch
         row["queries_per_s_end_to_end"] = n / row["end_to_end_s"]
         row["overhead_per_query_s"] = (row["workers"] * batch - row["per_query_sum_s"]) / n
-    print(f"{len(frames)} queries of {args.dataset} on {args.map_dir}, {os.cpu_count()} cores")
+    print(
+        f"{len(frames)} queries of {args.dataset} on {args.map_dir}, {os.cpu_count()} cores, "
+        f"{args.rounds} round(s) (medians over the rounds)"
+    )
     print(
         "| configuration | start-up (s) | batch (s) | q/s (batch) | q/s (end to end) | Σ per-query (s) | "
-        "overhead / query (s) | load before → after |"
+        "median query (s) | overhead / query (s) | max pose difference | load before → after |"
     )
-    print("|---|---:|---:|---:|---:|---:|---:|---|")
-    for row in rows:
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---|")
+    for config in dict.fromkeys(r["config"] for r in rows):
+        group = [r for r in rows if r["config"] == config]
+
+        def med(key: str, group: list[dict] = group) -> float:
+            return statistics.median(r[key] for r in group)
+
+        loads = f"{min(r['load_before'][0] for r in group)}–{max(r['load_before'][0] for r in group)}"
+        loads += f" → {min(r['load_after'][0] for r in group)}–{max(r['load_after'][0] for r in group)}"
         print(
-            f"| {row['config']} | {row['startup_s']:.1f} | {row['batch_s']:.1f} "
-            f"| {row['queries_per_s_batch']:.3f} | {row['queries_per_s_end_to_end']:.3f} "
-            f"| {row['per_query_sum_s']:.1f} "
-            f"| {row['overhead_per_query_s']:.3f} | {row['load_before']} → {row['load_after']} |"
+            f"| {config} | {med('startup_s'):.1f} | {med('batch_s'):.1f} "
+            f"| {med('queries_per_s_batch'):.3f} | {med('queries_per_s_end_to_end'):.3f} "
+            f"| {med('per_query_sum_s'):.1f} | {med('median_query_s'):.2f} "
+            f"| {med('overhead_per_query_s'):.3f} | {pose_difference(group)} | {loads} |"
         )
     if args.json:
         write_json(args.json, rows)
