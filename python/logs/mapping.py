@@ -132,15 +132,17 @@ PRESETS: dict[str, MapConfig] = {
     "full": MapConfig(iterations=30000, downscale=1.0, checkpoint_every=2000),
 }
 
-# What `--preset` defaults to for each dataset format: resolution and depth suited to its images.
+# What `--preset` defaults to for each dataset format: resolution and depth suited to its images. Formats
+# without depth get the multi-view-stereo prior (logs.depth_prior), the geometric stand-in for the paper's
+# monocular depth network, so the few-shot machinery (depth loss, pseudo views) runs on RGB data too.
 FORMAT_PRESETS: dict[str, MapConfig] = {
     "7scenes": MapConfig(downscale=2.0, depth="sensor"),  # 640x480 RGB-D
-    "cambridge": MapConfig(downscale=4.0, depth="none"),  # 1920x1080 RGB
-    "llff": MapConfig(downscale=1.0, depth="none"),  # images_8 are already ~500x380
-    "mipnerf360": MapConfig(downscale=1.0, depth="none"),  # images_4 / images_8
-    "colmap": MapConfig(downscale=2.0, depth="none"),
+    "cambridge": MapConfig(downscale=4.0, depth="mvs"),  # 1920x1080 RGB
+    "llff": MapConfig(downscale=1.0, depth="mvs"),  # images_8 are already ~500x380
+    "mipnerf360": MapConfig(downscale=1.0, depth="mvs"),  # images_4 / images_8
+    "colmap": MapConfig(downscale=2.0, depth="mvs"),
     "nerfstudio": MapConfig(downscale=2.0, depth="sensor"),  # depth is used where the frames have it
-    "images": MapConfig(downscale=2.0, depth="none"),
+    "images": MapConfig(downscale=2.0, depth="mvs"),
 }
 
 
@@ -510,9 +512,10 @@ def build_map(
 
     t0 = time.perf_counter()
     given = [v.frame.cam_from_world for v in views]
-    map_poses = map_optimal_poses(
+    map_poses, kept_given = map_optimal_poses(
         gaussians, [camera_of(v.intrinsics) for v in views], [v.color for v in views], given
     )
+    quality["map_pose_offsets_refused"] = len(kept_given)  # refinement left the basin: given pose kept
     offsets = np.array([pose_errors(m, g) for m, g in zip(map_poses, given, strict=True)])
     quality["map_pose_offset_median"] = float(np.median(offsets[:, 0]))  # map units
     quality["map_pose_offset_median_deg"] = float(np.median(offsets[:, 1]))
