@@ -75,6 +75,7 @@ from logs.localize import (
 from logs.mapdir import Map
 from logs.mapping import DEPTH_SOURCES, FORMAT_PRESETS, PRESETS, MapConfig, build_map
 from logs.poses import write_poses
+from logs.status import STATUS_FAILED, STATUS_OK, STATUS_UNCERTAIN
 
 KIND = "benchmark"
 FORMAT = "logs-benchmark"
@@ -412,9 +413,13 @@ def _run_scene(scene: Scene, out: Path, row: dict, resume: bool, maps_only: bool
     row["localize"] = {
         "seconds": seconds,
         "median_query_s": float(np.median([r.timings["total"] for r in results])),
-        "failed": sum(r.status != "ok" for r in results),
+        "failed": sum(r.status == STATUS_FAILED for r in results),
+        # below the confidence threshold: in the diagnostics, not in the pose file (as logs localize)
+        "uncertain": sum(r.status == STATUS_UNCERTAIN for r in results),
     }
-    poses = {r.name: r.cam_from_world for r in results if r.status == "ok" and r.cam_from_world is not None}
+    poses = {
+        r.name: r.cam_from_world for r in results if r.status == STATUS_OK and r.cam_from_world is not None
+    }
     return SceneOutcome(scene.name, row, records, localizer.settings(), poses)
 
 
@@ -437,7 +442,7 @@ def table_columns(recalls: list[str]) -> list[tuple[str, str]]:
     for method in ("PnP", "refined"):
         cols += [(f"{method}_t", f"{method} t"), (f"{method}_r", f"{method} r (°)")]
         cols += [(f"{method}_recall_{k}", f"{method} {_recall_label(k)} (%)") for k in recalls]
-    cols += [("failed", "failed"), ("map_s", "map (s)"), ("query_s", "s / query")]
+    cols += [("failed", "failed"), ("uncertain", "uncertain"), ("map_s", "map (s)"), ("query_s", "s / query")]
     return cols
 
 
@@ -453,6 +458,7 @@ def table_values(row: dict, recalls: list[str]) -> dict[str, object]:
         for k in recalls:
             values[f"{method}_recall_{k}"] = None if m is None else m["recall"][k]
     values["failed"] = row.get("localize", {}).get("failed")
+    values["uncertain"] = row.get("localize", {}).get("uncertain")
     values["map_s"] = row.get("map", {}).get("seconds")
     values["query_s"] = row.get("localize", {}).get("median_query_s")
     return values

@@ -61,6 +61,7 @@ from typing import TYPE_CHECKING, Any, TypeVar
 from logs.errors import InputError, LogsError
 from logs.fileio import read_bytes
 from logs.options import positive_int
+from logs.status import STATUS_FAILED, STATUS_UNCERTAIN
 
 if TYPE_CHECKING:
     from logs.datasets.base import Frame
@@ -453,7 +454,7 @@ def localize_on_ray(
             files = ship_query_files(frame, use_depth) if stats.files == "ship" else None
             pending[actors[slot].localize.remote(frame, files)] = (slot, frame)
 
-    failed = 0
+    counts = {STATUS_UNCERTAIN: 0, STATUS_FAILED: 0}
     done_before = len(frames) - len(todo)
     bar = tqdm(total=len(frames), initial=done_before, desc="localize (ray)", unit="query")
     try:
@@ -494,7 +495,7 @@ def localize_on_ray(
                     continue
                 replacements_left -= 1
                 stats.replaced_workers += 1
-                bar.set_postfix(failed=failed, workers=len(stats.hosts), replaced=stats.replaced_workers)
+                bar.set_postfix(counts, workers=len(stats.hosts), replaced=stats.replaced_workers)
                 start(slot)  # Ray places the new actor wherever there is room
                 continue
             except ray.exceptions.RayTaskError as err:
@@ -512,7 +513,7 @@ def localize_on_ray(
                 stats.hosts.append(value["host"])
                 stats.threads.append(value["threads"])
                 submit(slot)
-                bar.set_postfix(failed=failed, workers=len(stats.hosts))
+                bar.set_postfix(counts, workers=len(stats.hosts))
                 continue
             submit(slot)  # keep the worker busy before writing
             if writer.done(frame.name):
@@ -520,9 +521,10 @@ def localize_on_ray(
                 continue
             writer.add(value)
             stats.queries += 1
-            failed += value.status != "ok"
+            if value.status in counts:
+                counts[value.status] += 1
             bar.update(1)
-            bar.set_postfix(failed=failed, workers=len(stats.hosts), replaced=stats.replaced_workers)
+            bar.set_postfix(counts, workers=len(stats.hosts), replaced=stats.replaced_workers)
     finally:
         bar.close()
         for actor in actors.values():
