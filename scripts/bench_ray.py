@@ -12,6 +12,9 @@ time not spent in `Localizer.localize_frame` ((workers x batch - sum of per-quer
 average (1 minute) is printed before and after each configuration: on a shared machine the absolute numbers
 are under that load. ``--rounds R`` runs the whole sequence R times, interleaved, and prints the medians over
 the rounds (``--json`` keeps every run).
+``--single-threads 2,1`` runs the single-machine path at each thread count (`_core.set_num_threads`). Ray's
+workers run at niceness ``RAY_worker_niceness`` (Ray's default 15: on a machine shared with other jobs they
+get less CPU than the single-machine path; set it to 0 in the environment for a like-for-like run).
 Every configuration's poses are compared with the single-machine run's: the largest difference of a pose-matrix
 entry (it must be at most 1e-9; the script stops otherwise) and whether the pose file is byte-identical.
 """
@@ -27,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from logs import _core
 from logs.distributed import RayOptions, connect, localize_on_ray
 from logs.fileio import write_json
 from logs.localize import LocalizeConfig, Localizer, ResultWriter, localize_all, query_frames_from_dataset
@@ -39,20 +43,26 @@ def load() -> list[float]:
     return [round(x, 2) for x in os.getloadavg()]
 
 
-def run_single(map_dir: Path, frames: list, out: Path) -> dict:
+def run_single(map_dir: Path, frames: list, out: Path, threads: int | None) -> dict:
     load_before = load()
-    t0 = time.perf_counter()
-    localizer = Localizer(map_dir, LocalizeConfig())
-    startup = time.perf_counter() - t0
-    writer = ResultWriter(
-        out / "poses.txt", out / "diag.json", localizer.settings(), [f.name for f in frames]
-    )
-    t1 = time.perf_counter()
-    localize_all(localizer, frames, writer)
-    batch = time.perf_counter() - t1
+    previous = _core.set_num_threads(threads) if threads is not None else None
+    try:
+        t0 = time.perf_counter()
+        localizer = Localizer(map_dir, LocalizeConfig())
+        startup = time.perf_counter() - t0
+        writer = ResultWriter(
+            out / "poses.txt", out / "diag.json", localizer.settings(), [f.name for f in frames]
+        )
+        t1 = time.perf_counter()
+        localize_all(localizer, frames, writer)
+        batch = time.perf_counter() - t1
+        used = _core.num_threads()
+    finally:
+        if threads is not None:
+            _core.set_num_threads(previous)
     records = writer.sorted_records()
     return {
-        "config": "single machine",
+        "config": f"single machine, {used} thread(s)",
         "workers": 1,
         "startup_s": startup,
         "batch_s": batch,
@@ -99,8 +109,8 @@ def run_ray(map_dir: Path, frames: list, out: Path, workers: int, cpus: int, ray
 
 
 def pose_difference(rows: list[dict]) -> str:
-    if "max_pose_difference" not in rows[0]:
-        return "(reference)"
+    if any("max_pose_difference" not in r for r in rows):
+        return "(reference)" if len(rows) == 1 else f"(reference), {pose_difference(rows[1:])}"
     same = ", file identical" if all(r["pose_file_identical"] for r in rows) else ""
     return f"{max(r['max_pose_difference'] for r in rows):.1e}{same}"
 
@@ -128,25 +138,31 @@ def main() -> None:
     parser.add_argument(
         "--rounds", type=int, default=1, help="run every configuration this many times, interleaved (medians)"
     )
+    parser.add_argument(
+        "--single-threads",
+        default="default",
+        help="thread counts of the single-machine runs, comma-separated (`default`: the core's own)",
+    )
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     info = Localizer(args.map_dir, LocalizeConfig(refine=False)).info
     frames = query_frames_from_dataset(args.dataset, args.format, None, info)[: args.limit]
     configs = [tuple(int(v) for v in c.split("x")) for c in args.configs.split(",")]
+    single_threads = [None if t == "default" else int(t) for t in args.single_threads.split(",")]
     rows = []
     with tempfile.TemporaryDirectory(prefix="bench-ray-") as tmp:
         reference_dir = None
         reference: dict = {}
         for round_ in range(args.rounds):
-            base = Path(tmp) / f"single-{round_}"
-            base.mkdir()
-            row = run_single(args.map_dir, frames, base)
-            if reference_dir is None:
-                reference_dir, reference = base, read_poses(base / "poses.txt")
-            else:
-                compare(row, base, reference_dir, reference)
-                row.pop("max_pose_difference"), row.pop("pose_file_identical")
-            rows.append({**row, "round": round_})
+            for threads in single_threads:
+                base = Path(tmp) / f"single-{threads}-{round_}"
+                base.mkdir()
+                row = run_single(args.map_dir, frames, base, threads)
+                if reference_dir is None:
+                    reference_dir, reference = base, read_poses(base / "poses.txt")
+                else:
+                    compare(row, base, reference_dir, reference)
+                rows.append({**row, "round": round_})
             for workers, cpus in configs:
                 out = Path(tmp) / f"{workers}x{cpus}-{round_}"
                 out.mkdir()
@@ -161,7 +177,8 @@ def main() -> None:
         row["overhead_per_query_s"] = (row["workers"] * batch - row["per_query_sum_s"]) / n
     print(
         f"{len(frames)} queries of {args.dataset} on {args.map_dir}, {os.cpu_count()} cores, "
-        f"{args.rounds} round(s) (medians over the rounds)"
+        f"{args.rounds} round(s) (medians over the rounds), Ray worker niceness "
+        f"{os.environ.get('RAY_worker_niceness', '15 (Ray default)')}"
     )
     print(
         "| configuration | start-up (s) | batch (s) | q/s (batch) | q/s (end to end) | Σ per-query (s) | "
