@@ -21,7 +21,9 @@ Contract:
 - Diagnostics (``--diagnostics DIAG.json``, what `logs localize` writes): a JSON list of per-query records,
   or a dict ``{name: record}``, or a dict with a ``"queries"`` list. Each record may hold ``name``,
   ``status``, ``coarse_cam_from_world`` (4x4, or 3x4, nested list; null = PnP failed), ``cam_from_world``,
-  ``timings`` ``{stage: seconds}`` and ``mask_path`` (a PNG, relative to the JSON file's folder). When any
+  ``timings`` ``{stage: seconds}``, ``confidence`` (`logs.confidence`; the report plots it against the
+  error). A query whose record says ``uncertain`` counts as a failure even when the pose file holds its pose
+  (written with ``localize --keep-uncertain``), unless ``--accept-uncertain``. When any
   record holds a coarse pose, the table shows a "PnP" column (from those poses; a query with no record or a
   null coarse pose is a PnP failure) beside the "refined" column (the pose file). Timings add a second table:
   median seconds per stage and of the per-query total, over the records that have the stage.
@@ -269,16 +271,6 @@ class Diagnostics:
     def status_counts(self) -> dict[str, int]:
         counts = Counter(str(r["status"]) for r in self.records.values() if r.get("status") is not None)
         return dict(sorted(counts.items()))
-
-    def mask_path(self, name: str) -> Path | None:
-        """The record's ``mask_path``, resolved against the diagnostics file's folder."""
-        value = self.records.get(name, {}).get("mask_path")
-        if not value:
-            return None
-        path = Path(str(value))
-        if not path.is_absolute() and self.path is not None:
-            path = self.path.parent / path
-        return path
 
 
 def load_diagnostics(path: str | Path) -> Diagnostics:
@@ -541,6 +533,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--seed", type=int, default=0, help="perturbation seed (perturb protocol)")
     parser.add_argument(
+        "--no-reinit",
+        action="store_true",
+        help="perturb protocol: refine from the perturbed pose directly, without first re-initialising from "
+        "features matched against renders of the map (logs.reinit)",
+    )
+    parser.add_argument(
         "--format", dest="dataset_format", metavar="F", help="dataset format of a --gt directory"
     )
     parser.add_argument(
@@ -754,10 +752,7 @@ def _write_report(
             estimates = evaluation.estimates
             for name, frame in frames.items():
                 if estimates.get(name) is not None and name in gt.poses:
-                    mask = evaluation.diagnostics.mask_path(name) if evaluation.diagnostics else None
-                    sources[name] = report.OverlaySource(
-                        frame.image_path, frame.intrinsics, estimates[name], mask_path=mask
-                    )
+                    sources[name] = report.OverlaySource(frame.image_path, frame.intrinsics, estimates[name])
             if sources:
                 gaussians = Map.load(args.map).gaussians
     files = report.write_report(
@@ -798,27 +793,38 @@ __all__ = [
 def _run_perturb(args: argparse.Namespace) -> int:
     """The pose-recovery protocol: one table row per (preset, refiner), success rates and median errors."""
     from logs.protocol import pose_recovery
+    from logs.reinit import ReinitConfig
 
     if args.map is None:
         raise InputError("--protocol perturb needs --map MAP_DIR")
     rows = [
-        "| preset | refiner | queries | success start | success refined | median t (units) | "
-        "median r (°) | median s/query |",
-        "|---|---|---:|---:|---:|---:|---:|---:|",
+        "| preset | refiner | re-init | queries | success start | success refined | t < 0.05 | r < 5° | "
+        "median t (units) | median r (°) | median s/query |",
+        "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     summary = {}
+    t_ok, r_ok = LLFF_SUCCESS_THRESHOLDS
+    reinit = None if args.no_reinit else ReinitConfig()
     for preset in args.preset or ["small", "medium"]:
         for refiner in args.refiner or ["gauss-newton", "adam"]:
-            run = pose_recovery(args.map, preset=preset, refiner=refiner, seed=args.seed)
+            run = pose_recovery(args.map, preset=preset, refiner=refiner, seed=args.seed, reinit=reinit)
             r = run.result
+            # The paper's table: translation and rotation success rates, each on its own.
+            t_rate = float(np.mean([q.t_err < t_ok for q in r.records])) if r.records else 0.0
+            r_rate = float(np.mean([q.r_err < r_ok for q in r.records])) if r.records else 0.0
+            accepted = sum(bool((q.get("reinit") or {}).get("accepted")) for q in run.records)
             rows.append(
-                f"| {preset} | {refiner} | {r.num_queries} | {100 * run.success_start:.1f} % | "
-                f"{100 * run.success:.1f} % | {r.median_translation_m:.4f} | {r.median_rotation_deg:.3f} | "
-                f"{run.median_seconds:.2f} |"
+                f"| {preset} | {refiner} | {'off' if reinit is None else f'{accepted}/{len(run.records)}'} | "
+                f"{r.num_queries} | {100 * run.success_start:.1f} % | {100 * run.success:.1f} % | "
+                f"{100 * t_rate:.1f} % | {100 * r_rate:.1f} % | {r.median_translation_m:.4f} | "
+                f"{r.median_rotation_deg:.3f} | {run.median_seconds:.2f} |"
             )
             summary[f"{preset}/{refiner}"] = {
                 "success": run.success,
+                "success_translation": t_rate,
+                "success_rotation": r_rate,
                 "success_start": run.success_start,
+                "reinit_accepted": None if reinit is None else accepted,
                 "median_seconds": run.median_seconds,
                 **r.to_dict(),
             }
