@@ -22,6 +22,7 @@ SPEC = """
 [defaults]
 format = "7scenes"
 map = {{ iterations = 30, downscale = 8, pseudo_views_per_pair = 0 }}
+localize = {{ min_confidence = 0 }}  # plumbing: the tiny map's poses are uncertain at the default threshold
 
 [[scene]]
 name = "tiny"

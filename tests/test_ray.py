@@ -57,7 +57,17 @@ def world4(tmp_path_factory):
 
 
 def localize_argv(world, out: Path, *extra: str) -> list[str]:
-    argv = ["localize", world.map_dir, "--dataset", world.dataset, "--format", "7scenes"]
+    # --min-confidence 0: every pose is written (plumbing; the tiny map's poses may be uncertain)
+    argv = [
+        "localize",
+        world.map_dir,
+        "--dataset",
+        world.dataset,
+        "--format",
+        "7scenes",
+        "--min-confidence",
+        "0",
+    ]
     return [str(a) for a in [*argv, "--out", out / "poses.txt", "--diagnostics", out / "diag.json", *extra]]
 
 
@@ -126,7 +136,7 @@ def dying_worker(victim: str, marker: Path, every_time: bool = False) -> type:
 
 
 def run_batch(world, out: Path, worker_class: type, options: RayOptions, frames=None):
-    config = LocalizeConfig()
+    config = LocalizeConfig(min_confidence=0.0)  # as localize_argv: every pose is written
     localizer = Localizer(world.map_dir, config)
     if frames is None:
         frames = query_frames_from_dataset(world.dataset, "7scenes", None, localizer.info)

@@ -24,7 +24,7 @@ Spec (TOML, or JSON with the same structure; relative paths are relative to the 
     split = { train_count = 10 }     # train_count | train_every | train_list (default: the dataset's split)
     map = { preset = "default", downscale = 2, depth = "sensor" }  # preset and `MapConfig` fields
     localize = { refiner = "gauss-newton", limit = 20 }  # refine, refiner, use_depth, align, downscale,
-                                     # limit (the first N queries), query_list
+                                     # limit (the first N queries), query_list, min_confidence
     dataset_options = {}             # reader options (e.g. intrinsics = [525, 525, 320, 240])
     nerf_units = false               # translation errors in NeRF units (LLFF)
     cpus = 2                         # with --ray: this scene's CPUs
@@ -100,6 +100,7 @@ LOCALIZE_KEYS = {
     "downscale": float,
     "limit": int,
     "query_list": Path,
+    "min_confidence": float,
 }
 DEFAULT_RECALLS = ("2cm_2deg", "5cm_5deg")
 
@@ -390,8 +391,11 @@ def _run_scene(scene: Scene, out: Path, row: dict, resume: bool, maps_only: bool
     records = [r.record() for r in results]
     # The poses as the pose file holds them (a quaternion and a translation), so that a row is exactly what
     # `logs eval` says of the files written here.
+    # Uncertain poses are left out, as the pose file and `logs eval` (without --accept-uncertain) leave them.
     estimates = {
-        r.name: None if r.cam_from_world is None else pose_from_qt(*pose_to_qt(r.cam_from_world))
+        r.name: None
+        if r.cam_from_world is None or r.status != STATUS_OK
+        else pose_from_qt(*pose_to_qt(r.cam_from_world))
         for r in results
     }
     truth = {f.name: np.asarray(f.cam_from_world, dtype=np.float64) for f in frames}
