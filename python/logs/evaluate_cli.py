@@ -628,7 +628,7 @@ def run(args: argparse.Namespace) -> int:
     gt = load_ground_truth(
         args.gt, args.dataset_format, args.query_list, dataset_options=_map_options(map_info, args)
     )
-    estimates = read_poses(args.poses)
+    estimates: dict[str, np.ndarray | None] = dict(read_poses(args.poses))
     diagnostics = load_diagnostics(args.diagnostics) if args.diagnostics is not None else None
     if diagnostics is not None and not args.accept_uncertain:
         estimates = normalize_names(estimates, "estimates")
