@@ -542,7 +542,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--format", dest="dataset_format", metavar="F", help="dataset format of a --gt directory"
     )
     parser.add_argument(
-        "--query-list", type=Path, metavar="FILE", help="evaluate only the queries listed here"
+        "--query-list",
+        type=Path,
+        metavar="FILE",
+        help="evaluate only the queries listed here (the perturb protocol: refine these)",
     )
     parser.add_argument(
         "--diagnostics", type=Path, metavar="DIAG.json", help="per-query records of logs localize"
@@ -805,9 +808,14 @@ def _run_perturb(args: argparse.Namespace) -> int:
     summary = {}
     t_ok, r_ok = LLFF_SUCCESS_THRESHOLDS
     reinit = None if args.no_reinit else ReinitConfig()
+    names = None
+    if args.query_list is not None:
+        names = [name for _, name in read_name_list(args.query_list)]
     for preset in args.preset or ["small", "medium"]:
         for refiner in args.refiner or ["gauss-newton", "adam"]:
-            run = pose_recovery(args.map, preset=preset, refiner=refiner, seed=args.seed, reinit=reinit)
+            run = pose_recovery(
+                args.map, preset=preset, refiner=refiner, seed=args.seed, reinit=reinit, query_names=names
+            )
             r = run.result
             # The paper's table: translation and rotation success rates, each on its own.
             t_rate = float(np.mean([q.t_err < t_ok for q in r.records])) if r.records else 0.0

@@ -12,6 +12,7 @@ photometric descent reaches alone; the records say whether each query's re-initi
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -51,7 +52,10 @@ def pose_recovery(
     downscale: float | None = None,
     refine_options: _core.RefineOptions | None = None,
     reinit: ReinitConfig | None = DEFAULT_REINIT,
+    query_names: Sequence[str] | None = None,
 ) -> RecoveryRun:
+    """Refine every query (``query_names``, default the map's) from its perturbed true pose; see the module
+    docstring."""
     map_ = Map.load(map_dir).require("gaussians")
     info = map_.info
     dataset = load_dataset(info.dataset_path, info.dataset_format, **info.dataset_options)
@@ -61,7 +65,11 @@ def pose_recovery(
             f"{info.dataset_path}: the {info.dataset_format} reader gives no nerf_scale for this protocol"
         )
     by_name = dataset.by_name()
-    names = [n for n in info.query_names if n in by_name]
+    wanted = info.query_names if query_names is None else list(query_names)
+    missing = [n for n in wanted if n not in by_name]
+    if query_names is not None and missing:
+        raise InputError(f"{missing[0]!r} (query list) is not an image of {info.dataset_path}")
+    names = [n for n in wanted if n in by_name]
     if not names:
         raise InputError(f"{map_dir}: the map has no query images to run the protocol on")
     gaussians = map_.gaussians
