@@ -4,7 +4,6 @@ Ray installed ends with one line saying how to install it (status 2, nothing wri
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -21,14 +20,12 @@ from logs.mapping import MapConfig, load_views
 from logs.sfm import extract_features
 
 pytestmark = pytest.mark.skipif(not AVAILABLE, reason=MISSING_REASON)
-PYTHON_PATH = str(Path(__file__).resolve().parents[1] / "python")
 
 
 def run_python(code: str, cwd: Path) -> subprocess.CompletedProcess:
-    env = dict(os.environ, PYTHONPATH=PYTHON_PATH)
-    return subprocess.run(
-        [sys.executable, "-c", code], cwd=cwd, env=env, capture_output=True, text=True, timeout=600
-    )
+    """``code`` in a fresh interpreter importing the installed logs, as the test process does (a path to the
+    source tree would miss the built extension when the package is installed, not editable)."""
+    return subprocess.run([sys.executable, "-c", code], cwd=cwd, capture_output=True, text=True, timeout=600)
 
 
 def test_sift_through_an_executor_equals_the_plain_loop(world):
