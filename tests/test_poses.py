@@ -7,36 +7,11 @@ import os
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
+from test_geometry import random_pose  # the tests' one random rigid pose
 
 from logs import geometry, poses
 from logs.errors import InputError
 from logs.fileio import REGISTRY
-
-
-def random_rotations(n: int, seed: int = 0) -> np.ndarray:
-    return Rotation.random(n, random_state=seed).as_matrix()
-
-
-def random_pose(rng: np.random.Generator) -> np.ndarray:
-    pose = np.eye(4)
-    pose[:3, :3] = Rotation.random(random_state=int(rng.integers(1 << 31))).as_matrix()
-    pose[:3, 3] = rng.normal(size=3) * 3.0
-    return pose
-
-
-def axis_angle_matrix(axis, angle: float) -> np.ndarray:
-    axis = np.asarray(axis, dtype=float)
-    return Rotation.from_rotvec(axis / np.linalg.norm(axis) * angle).as_matrix()
-
-
-def twist_matrix(delta: np.ndarray) -> np.ndarray:
-    """The 4x4 se(3) matrix of [rho; phi], so that scipy's expm is an independent reference for exp_se3."""
-    m = np.zeros((4, 4))
-    m[:3, :3] = geometry.skew(delta[3:])
-    m[:3, 3] = delta[:3]
-    return m
-
 
 # ------------------------------------------------------------------------------------------------ quaternions
 

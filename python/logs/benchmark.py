@@ -532,12 +532,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--resume", action="store_true", help="keep the finished rows whose spec entry is unchanged"
     )
     parser.add_argument("--maps-only", action="store_true", help="map every scene, then stop")
-    parser.add_argument(
-        "--ray",
-        nargs="?",
-        const=distributed.LOCAL,
-        metavar="ADDRESS",
-        help=f"one Ray task per scene ({distributed.INSTALL_HINT}): no ADDRESS starts a local Ray instance, "
+    distributed.add_ray_option(
+        parser,
+        f"one Ray task per scene ({distributed.INSTALL_HINT}): no ADDRESS starts a local Ray instance, "
         "`auto` or HOST:PORT joins a running cluster",
     )
 

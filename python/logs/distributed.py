@@ -545,14 +545,16 @@ def _version() -> str:
     return __version__
 
 
+def add_ray_option(parser: argparse.ArgumentParser | argparse._ArgumentGroup, help: str) -> None:
+    """``--ray [ADDRESS]`` (no ADDRESS: `LOCAL`, a local Ray instance), as every command spells it."""
+    parser.add_argument("--ray", nargs="?", const=LOCAL, metavar="ADDRESS", help=help)
+
+
 def add_localize_arguments(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group(f"Ray (many machines; needs {INSTALL_HINT})")
-    group.add_argument(
-        "--ray",
-        nargs="?",
-        const=LOCAL,
-        metavar="ADDRESS",
-        help="spread the queries over Ray actors: no ADDRESS starts a local Ray instance, `auto` or "
+    add_ray_option(
+        group,
+        "spread the queries over Ray actors: no ADDRESS starts a local Ray instance, `auto` or "
         "HOST:PORT (or ray://HOST:PORT) joins a running cluster; give it after the map directory",
     )
     group.add_argument(
@@ -665,12 +667,9 @@ class RayExecutor:
 
 def add_map_arguments(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group(f"Ray (many machines; needs {INSTALL_HINT})")
-    group.add_argument(
-        "--ray",
-        nargs="?",
-        const=LOCAL,
-        metavar="ADDRESS",
-        help="run the per-image stages (SIFT, multi-view stereo) as Ray tasks; training stays here. No "
+    add_ray_option(
+        group,
+        "run the per-image stages (SIFT, multi-view stereo) as Ray tasks; training stays here. No "
         "ADDRESS starts a local Ray instance, `auto` or HOST:PORT joins a running cluster (the dataset "
         "must be at the same path on every node)",
     )

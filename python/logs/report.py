@@ -45,6 +45,7 @@ from logs.datasets.images import decode_image
 from logs.errors import InputError, LogsError
 from logs.evaluate import STATUS_OK, EvalResult, markdown_table
 from logs.fileio import OutputDir, write_bytes, write_png, write_text
+from logs.status import STATUS_UNCERTAIN
 
 if TYPE_CHECKING:
     from matplotlib.axis import Axis
@@ -280,7 +281,7 @@ def plot_confidence(
     t_err = np.array([float(p["t_err"]) for p in points])
     r_err = np.array([float(p["r_err"]) for p in points])
     good = (t_err < t_ok) & (r_err < r_ok)
-    uncertain = np.array([p.get("status") == "uncertain" for p in points], dtype=bool)
+    uncertain = np.array([p.get("status") == STATUS_UNCERTAIN for p in points], dtype=bool)
     figure = Figure(
         figsize=(2 * SCATTER_SIZE[0] / _DPI, SCATTER_SIZE[1] / _DPI), dpi=_DPI, layout="constrained"
     )
@@ -645,7 +646,7 @@ def write_report(
                 "confidence against its error (uncertain poses included), and the precision / recall of the "
                 "confidence as a flag for successful poses.</figcaption></figure>",
             ]
-            uncertain = [p for p in confidence_points if p.get("status") == "uncertain"]
+            uncertain = [p for p in confidence_points if p.get("status") == STATUS_UNCERTAIN]
             if uncertain:
                 rows = "".join(
                     f"<tr><td>{html.escape(str(p['name']))}</td><td>{float(p['confidence']):.3f}</td>"

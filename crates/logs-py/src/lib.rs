@@ -28,7 +28,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(render::render, m)?)?;
     m.add_function(wrap_pyfunction!(pool::num_threads, m)?)?;
     m.add_function(wrap_pyfunction!(pool::set_num_threads, m)?)?;
-    m.add_function(wrap_pyfunction!(render::synthetic_frustum, m)?)?;
+    m.add_function(wrap_pyfunction!(gaussians::synthetic_frustum, m)?)?;
     m.add_function(wrap_pyfunction!(gaussians::synthetic_room, m)?)?;
     train::register(m)?;
     refine::register(m)?;

@@ -147,24 +147,3 @@ pub fn render(
     let (images, state) = py.detach(|| pool::install(|| logs_core::render::render(&g, &cam, &pose, &settings)));
     Ok(PyRenderResult { gaussians: g, images, state })
 }
-
-/// The fixed-seed scene of the speed benchmarks (`logs_core::synthetic::frustum_scene`): `count` random
-/// Gaussians filling the view frustum of `camera` at `cam_from_world` [4,4] between depths 2 and 6.
-#[pyfunction]
-#[pyo3(signature = (count, sh_degree, camera, cam_from_world, seed=42))]
-pub fn synthetic_frustum(
-    py: Python<'_>,
-    count: usize,
-    sh_degree: usize,
-    camera: &PyCamera,
-    cam_from_world: &Bound<'_, PyAny>,
-    seed: u64,
-) -> PyResult<PyGaussians> {
-    if sh_degree > 3 {
-        return Err(input_error(py, format!("sh_degree must be 0..=3, got {sh_degree}")));
-    }
-    let pose = pose_from_numpy(cam_from_world)?;
-    let cam = camera.inner;
-    let g = py.detach(|| logs_core::synthetic::frustum_scene(seed, count, sh_degree, &cam, &pose));
-    Ok(PyGaussians { inner: Arc::new(g) })
-}
