@@ -12,6 +12,10 @@
 //!   `dᵀ Σ'⁻¹ d ≤ 2 ln(255·opacity)`: outside it the rasterizer would skip the Gaussian anyway, so binning by it
 //!   changes no pixel. Gaussians with `opacity < 1/255` never contribute and are culled.
 //!
+//! A Gaussian whose mean lies so far outside the image that an upper bound of its bounding box misses it is
+//! culled before its covariance and colour are computed (`surely_outside`): the same splats, most of a map's
+//! projection cost saved when the view sees a part of it.
+//!
 //! `intermediates` is generic over the float type: the fast path runs it in f32, the plain reference renderer
 //! and the finite-difference tests in f64, so both render the very same function.
 
@@ -267,9 +271,71 @@ pub fn intermediates<T: RealField + Copy>(
 /// Side length of a square tile, in pixels.
 pub const TILE: u32 = 16;
 
+/// Bounding-box half-widths are widened by this relative margin, plus [`OUTSIDE_SLACK_PX`], in
+/// [`surely_outside`]: far more than the f32 rounding of the covariance products they bound.
+const OUTSIDE_MARGIN: f32 = 0.01;
+const OUTSIDE_SLACK_PX: f32 = 0.1;
+
+/// Whether Gaussian `i` is culled by [`splat`] for a reason [`surely_outside`] can tell without the
+/// covariance, SH colour or conic: behind the near plane, beyond the far one, too transparent, or so far
+/// outside the image that an upper bound of its bounding box misses it. The bound: the box half-width
+/// `√(level·Σ'₀₀)` with `Σ'₀₀ = j₀ᵀ Σ_cam j₀ + 0.3 ≤ ‖j₀‖²·σ_max² + 0.3`, `j₀ = (fx/z, 0, −fx·x/z)` the first row
+/// of the (clamped) pinhole Jacobian and `σ_max` the largest scale (`Σ_cam`'s largest eigenvalue is `σ_max²`);
+/// the same for `y`. It only ever says `true` where `splat` returns an empty tile range, so skipping the rest
+/// changes no splat that reaches the image — and most of a map is outside any one view.
+#[inline]
+fn surely_outside(
+    gaussians: &Gaussians,
+    i: usize,
+    view: &View<f32>,
+    camera: &Camera,
+    settings: &RenderSettings,
+) -> bool {
+    let m = gaussians.means[i];
+    let p_cam = view.rotation * Vector3::new(m[0], m[1], m[2]) + view.translation;
+    let z = p_cam.z;
+    if z < settings.near || z > settings.far {
+        return true;
+    }
+    let opacity = 1.0 / (1.0 + (-gaussians.raw_opacities[i]).exp());
+    if opacity < ALPHA_MIN {
+        return true;
+    }
+    let ls = gaussians.log_scales[i];
+    let var_max = (2.0 * ls[0].max(ls[1]).max(ls[2])).exp();
+    let tx = (p_cam.x / z).clamp(-view.lim_x.0, view.lim_x.1);
+    let ty = (p_cam.y / z).clamp(-view.lim_y.0, view.lim_y.1);
+    let (jx, jy) = (view.fx / z, view.fy / z);
+    let level = 2.0 * (opacity / ALPHA_MIN).ln();
+    let half_width = |j: f32, t: f32| {
+        let var = j * j * (1.0 + t * t) * var_max + COV2D_DILATION as f32;
+        ((level * var).sqrt() * 1.0001 + 0.01) * (1.0 + OUTSIDE_MARGIN) + OUTSIDE_SLACK_PX
+    };
+    let (ex, ey) = (half_width(jx, tx), half_width(jy, ty));
+    let (mx, my) = (view.fx * p_cam.x / z + view.cx, view.fy * p_cam.y / z + view.cy);
+    let (w, h) = (camera.width as f32, camera.height as f32);
+    // NaN (a degenerate Gaussian) compares false: outside, as `splat` decides too.
+    !(mx + ex >= 0.0 && mx - ex <= w && my + ey >= 0.0 && my - ey <= h)
+}
+
 /// The splat of Gaussian `i` (culled splats have an empty tile range).
 #[inline]
 pub fn splat(gaussians: &Gaussians, i: usize, view: &View<f32>, camera: &Camera, settings: &RenderSettings) -> Splat {
+    if surely_outside(gaussians, i, view, camera, settings) {
+        return Splat::default();
+    }
+    splat_projected(gaussians, i, view, camera, settings)
+}
+
+/// [`splat`] without the early [`surely_outside`] test: every Gaussian through [`intermediates`].
+#[inline]
+fn splat_projected(
+    gaussians: &Gaussians,
+    i: usize,
+    view: &View<f32>,
+    camera: &Camera,
+    settings: &RenderSettings,
+) -> Splat {
     let Some(it) = intermediates::<f32>(gaussians, i, view, settings) else {
         return Splat::default();
     };
@@ -308,4 +374,47 @@ pub fn project(gaussians: &Gaussians, camera: &Camera, cam_from_world: &Pose, se
         .with_min_len(1024)
         .map(|i| splat(gaussians, i, &view, camera, settings))
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synthetic::{random_scene, SceneSpec};
+
+    /// Gaussians spread over a view three times wider than the camera's, large ones included, so that many
+    /// straddle the image border or lie just outside it.
+    fn straddling_scene() -> (Gaussians, Camera, Pose) {
+        let camera = Camera::new(200.0, 180.0, 80.0, 60.0, 160, 120).unwrap();
+        let wide = Camera::new(200.0 / 3.0, 180.0 / 3.0, 80.0, 60.0, 160, 120).unwrap();
+        let pose = Pose::identity();
+        let spec = SceneSpec {
+            count: 20_000,
+            sh_degree: 3,
+            depth: (0.05, 8.0),
+            log_scale: (-5.0, 0.0),
+            raw_opacity: (-7.0, 4.0),
+            sh_rest: 0.2,
+        };
+        (random_scene(7, &spec, &wide, &pose), camera, pose)
+    }
+
+    #[test]
+    fn surely_outside_only_skips_gaussians_the_full_projection_culls() {
+        let (g, camera, pose) = straddling_scene();
+        let settings = RenderSettings::default();
+        let view = View::<f32>::new(&camera, &pose);
+        let (mut skipped, mut culled) = (0, 0);
+        for i in 0..g.len() {
+            let full = splat_projected(&g, i, &view, &camera, &settings);
+            culled += usize::from(!full.is_visible());
+            if surely_outside(&g, i, &view, &camera, &settings) {
+                skipped += 1;
+                assert!(!full.is_visible(), "Gaussian {i} skipped but visible: {full:?}");
+            }
+            assert_eq!(splat(&g, i, &view, &camera, &settings).tiles, full.tiles, "Gaussian {i}");
+        }
+        // The test has teeth only if the early test does skip most of what the full projection culls.
+        assert!(skipped > culled * 3 / 4, "skipped {skipped} of {culled} culled");
+        assert!(culled < g.len(), "some Gaussians must be visible");
+    }
 }

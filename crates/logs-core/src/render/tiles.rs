@@ -194,13 +194,20 @@ pub fn bin(splats: &[Splat], camera: &Camera) -> TileBins {
     let num_tiles = (tiles_x * tiles_y) as usize;
     let order = depth_order(splats);
     let bounds = segment_bounds(camera);
-    let footprints: Vec<Footprint> =
-        order.par_iter().with_min_len(4096).map(|&i| Footprint::new(&splats[i as usize])).collect();
+    // What the loops below read of each splat, gathered once in depth order: reading `splats` (64 bytes each)
+    // in depth order is a cache miss per access, which made those serial loops most of the binning time.
+    let (footprints, boxes): (Vec<Footprint>, Vec<[u32; 4]>) = order
+        .par_iter()
+        .with_min_len(4096)
+        .map(|&i| {
+            let s = &splats[i as usize];
+            (Footprint::new(s), s.tiles)
+        })
+        .unzip();
 
     // Positions in `order` of the splats whose bounding box reaches each tile row (CSR, depth order).
     let mut row_start = vec![0u32; tiles_y as usize + 1];
-    for &i in &order {
-        let [_, y0, _, y1] = splats[i as usize].tiles;
+    for &[_, y0, _, y1] in &boxes {
         for ty in y0..y1 {
             row_start[ty as usize + 1] += 1;
         }
@@ -210,8 +217,7 @@ pub fn bin(splats: &[Splat], camera: &Camera) -> TileBins {
     }
     let mut row_items = vec![0u32; row_start[tiles_y as usize] as usize];
     let mut cursor = row_start.clone();
-    for (p, &i) in order.iter().enumerate() {
-        let [_, y0, _, y1] = splats[i as usize].tiles;
+    for (p, &[_, y0, _, y1]) in boxes.iter().enumerate() {
         for ty in y0..y1 {
             row_items[cursor[ty as usize] as usize] = p as u32;
             cursor[ty as usize] += 1;
@@ -234,7 +240,7 @@ pub fn bin(splats: &[Splat], camera: &Camera) -> TileBins {
             let mut counts = vec![0u32; tiles_x as usize + 1];
             for &p in items {
                 let id = order[p as usize];
-                let [x0, _, x1, _] = splats[id as usize].tiles;
+                let [x0, _, x1, _] = boxes[p as usize];
                 let spans = footprints[p as usize].row_spans(ty, rows_in);
                 for tx in x0..x1 {
                     let mask = spans.tile_mask(&bounds[tx as usize]);
