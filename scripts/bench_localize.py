@@ -20,9 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
+from logs import _core
 from logs.coarse import CoarseConfig
 from logs.evaluate import evaluate, markdown_table
-from logs.features import read_grey
+from logs.features import SiftConfig, read_grey
 from logs.fileio import write_json
 from logs.localize import LocalizeConfig, Localizer, query_frames_from_dataset
 
@@ -30,6 +31,10 @@ COARSE = {
     "default": CoarseConfig(),
     # The global-descriptor path on every map (what small maps used before the exhaustive ranking).
     "retrieval": replace(CoarseConfig(), exhaustive_max_images=0),
+    # SIFT on the query at its own resolution (COLMAP's default doubles it first: 4x the pixels).
+    "octave0": replace(CoarseConfig(), sift=SiftConfig(first_octave=0)),
+    # ... and without the second opinion (a PnP the confidence model gives no weight).
+    "octave0-single": replace(CoarseConfig(), sift=SiftConfig(first_octave=0), second_opinion=False),
 }
 REFINERS = {"gauss-newton": "GN", "adam": "Adam"}
 
@@ -49,6 +54,11 @@ def main() -> None:
     parser.add_argument("--refiners", default="gauss-newton", help="comma-separated: gauss-newton,adam")
     parser.add_argument("--depth", action="store_true", help="also refine with the query depth (RGB-D)")
     parser.add_argument("--coarse", default="default", help=f"comma-separated among {', '.join(COARSE)}")
+    parser.add_argument(
+        "--lambda-geo",
+        default="",
+        help="comma-separated weights of the depth residual to try with --depth (default: the preset's only)",
+    )
     parser.add_argument("--no-align", action="store_true", help="report the map-frame poses too")
     parser.add_argument("--limit", type=int)
     parser.add_argument("--json", type=Path)
@@ -66,6 +76,14 @@ def main() -> None:
                     coarse_name,
                     LocalizeConfig(refiner=refiner, use_depth=True, coarse=coarse),
                 )
+                for weight in filter(None, args.lambda_geo.split(",")):
+                    options = _core.RefineOptions(optimizer=refiner, lambda_geo=float(weight))
+                    variants[f"{label} RGB-D λ{weight}{tag}"] = (
+                        coarse_name,
+                        LocalizeConfig(
+                            refiner=refiner, use_depth=True, coarse=coarse, refine_options=options
+                        ),
+                    )
     localizers = {name: Localizer(args.map_dir, cfg) for name, (_, cfg) in variants.items()}
     base = next(iter(localizers.values()))
     frames = query_frames_from_dataset(

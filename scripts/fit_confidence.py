@@ -6,6 +6,10 @@ Reads the JSON lines of `scripts/collect_evidence.py` (one or more files), fits 
 `ok` threshold on them, and reports the flag's precision / recall on the report half, which took no part.
 
     python scripts/fit_confidence.py evidence-10.jsonl evidence-50.jsonl [--l2 1.0]
+    python scripts/fit_confidence.py evidence-50.jsonl --shipped
+
+``--shipped`` fits nothing: it reports the flag of the model logs ships (`logs.confidence.WEIGHTS`, `BIAS`,
+`DEFAULT_MIN_CONFIDENCE`) on each half of each file, e.g. on a map it was not fitted on.
 """
 
 from __future__ import annotations
@@ -16,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from logs.confidence import FEATURE_NAMES, Evidence, features
+from logs.confidence import BIAS, DEFAULT_MIN_CONFIDENCE, FEATURE_NAMES, WEIGHTS, Evidence, features
 
 GOOD = (0.05, 5.0)  # metres, degrees
 GROSS = (0.25, 5.0)
@@ -72,6 +76,17 @@ def report(rows: list[dict], conf: np.ndarray, threshold: float, label: str) -> 
     )
 
 
+def shipped(rows: list[dict]) -> None:
+    """The shipped model's flag on every half of every file."""
+    weights = np.array(WEIGHTS)
+    for name in sorted({r["file"] for r in rows}):
+        for half in ("validation", "report", "extra", "mirrored"):
+            sel = [r for r in rows if r["file"] == name and r["half"] == half]
+            if sel:
+                conf = 1.0 / (1.0 + np.exp(-(np.array([r["x"] for r in sel]) @ weights + BIAS)))
+                report(sel, conf, DEFAULT_MIN_CONFIDENCE, f"{name}, {half}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("evidence", type=Path, nargs="+")
@@ -83,8 +98,12 @@ def main() -> None:
         choices=FEATURE_NAMES,
         help="leave a feature out (weight 0), e.g. one whose fitted sign contradicts what it measures",
     )
+    parser.add_argument("--shipped", action="store_true", help="evaluate the shipped model; fit nothing")
     args = parser.parse_args()
     rows = load(args.evidence)
+    if args.shipped:
+        shipped(rows)
+        return
     fit_rows = [r for r in rows if r["half"] in ("validation", "extra", "mirrored")]
     report_rows = [r for r in rows if r["half"] == "report"]
     used = [i for i, name in enumerate(FEATURE_NAMES) if name not in args.drop]
