@@ -58,6 +58,7 @@ import numpy as np
 
 from logs import distributed
 from logs.datasets import FORMATS, load_dataset, select_split
+from logs.diagnostics import DiagnosticsRecord, write_diagnostics
 from logs.errors import InputError, LogsError
 from logs.evaluate import RECALL_THRESHOLDS
 from logs.evaluate_cli import Diagnostics, evaluate_poses
@@ -68,7 +69,6 @@ from logs.localize import (
     LocalizeConfig,
     Localizer,
     check_query_inputs,
-    diagnostics_document,
     localize_all,
     query_frames_from_dataset,
 )
@@ -338,7 +338,7 @@ def check_inputs(scene: Scene) -> None:
 class SceneOutcome:
     name: str
     row: dict  # the table row (also scenes/NAME.json)
-    records: list[dict] = field(default_factory=list)  # diagnostics records, in query order
+    records: list[DiagnosticsRecord] = field(default_factory=list)  # diagnostics records, in query order
     settings: dict = field(default_factory=dict)  # the localizer's settings (diagnostics header)
     poses: dict = field(default_factory=dict)  # name -> cam_from_world of the localized queries
 
@@ -406,7 +406,7 @@ def _run_scene(scene: Scene, out: Path, row: dict, resume: bool, maps_only: bool
             raise InputError(f"scene {scene.name!r}: nerf_units needs a dataset with a NeRF scale (LLFF)")
         scale = float(dataset.extra["nerf_scale"])
     evaluation = evaluate_poses(
-        estimates, truth, diagnostics=Diagnostics({r["name"]: r for r in records}), scale=scale
+        estimates, truth, diagnostics=Diagnostics({r.name: r for r in records}), scale=scale
     )
     methods = {"PnP": evaluation.results.get("PnP")}
     if localizer.config.refine:
@@ -576,10 +576,7 @@ def run(args: argparse.Namespace) -> int:
         rows[outcome.name] = outcome.row
         if outcome.records:
             write_poses(out / "poses" / f"{outcome.name}.txt", outcome.poses)
-            write_json(
-                out / "diagnostics" / f"{outcome.name}.json",
-                diagnostics_document(outcome.settings, outcome.records),
-            )
+            write_diagnostics(out / "diagnostics" / f"{outcome.name}.json", outcome.settings, outcome.records)
         write_json(out / "scenes" / f"{outcome.name}.json", outcome.row)
         write_tables(out, spec, [rows[n] for n in order if n in rows])
         status = f"error: {outcome.row['error']}" if "error" in outcome.row else "done"

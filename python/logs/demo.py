@@ -13,13 +13,12 @@ import argparse
 import time
 from pathlib import Path
 
-import numpy as np
-
 from logs.datasets import load_dataset, select_split
+from logs.diagnostics import DiagnosticsRecord, write_diagnostics
 from logs.errors import InputError
 from logs.evaluate import EvalResult, evaluate, markdown_table
-from logs.fileio import OutputDir, write_json
-from logs.localize import LocalizeConfig, Localizer, diagnostics_document, localize_all
+from logs.fileio import OutputDir
+from logs.localize import LocalizeConfig, Localizer, localize_all
 from logs.mapdir import Map
 from logs.mapping import MapConfig, build_map
 from logs.options import int_in, positive_int
@@ -59,7 +58,7 @@ def run_demo(out: Path, *, num_mapping: int = 10, iterations: int = 1500) -> dic
     _, queries = select_split(dataset)
     ground_truth = {f.name: f.cam_from_world for f in queries}
     results: dict[str, EvalResult] = {}
-    diagnostics = {}
+    diagnostics: dict[str, list[DiagnosticsRecord]] = {}
     print(f"[3/4] localizing {len(queries)} queries: PnP, then refined by Adam and by Gauss-Newton")
     for method, loc_config in METHODS.items():
         t0 = time.perf_counter()
@@ -70,9 +69,7 @@ def run_demo(out: Path, *, num_mapping: int = 10, iterations: int = 1500) -> dic
         slug = method.lower().replace("-", "_")
         write_poses(out / f"poses_{slug}.txt", {n: p for n, p in estimates.items() if p is not None})
         diagnostics[method] = [r.record() for r in located]
-        write_json(
-            out / f"diagnostics_{slug}.json", diagnostics_document({"demo": method}, diagnostics[method])
-        )
+        write_diagnostics(out / f"diagnostics_{slug}.json", {"demo": method}, diagnostics[method])
 
     print("[4/4] writing the report")
     t0 = time.perf_counter()
@@ -80,9 +77,9 @@ def run_demo(out: Path, *, num_mapping: int = 10, iterations: int = 1500) -> dic
     best = diagnostics["Gauss-Newton"]
     by_name = {f.name: f for f in queries}
     overlay_sources = {
-        r["name"]: OverlaySource(by_name[r["name"]].image_path, by_name[r["name"]].intrinsics, _pose(r))
+        r.name: OverlaySource(by_name[r.name].image_path, by_name[r.name].intrinsics, r.cam_from_world)
         for r in best
-        if r["cam_from_world"] is not None
+        if r.cam_from_world is not None
     }
     files = write_report(
         out / "report",
@@ -106,10 +103,6 @@ def run_demo(out: Path, *, num_mapping: int = 10, iterations: int = 1500) -> dic
     print("time (s): " + ", ".join(f"{k} {v:.1f}" for k, v in timings.items()))
     print(f"report: {Path(files.index).resolve()}")
     return results
-
-
-def _pose(record: dict) -> np.ndarray:
-    return np.asarray(record["cam_from_world"], dtype=np.float64)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

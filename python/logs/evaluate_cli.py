@@ -18,11 +18,10 @@ Contract:
   from an LLFF dataset's ``extra["nerf_scale"]`` (the ``--gt`` dataset, else the ``--map``'s dataset) and
   adds the LLFF success row (< 0.05 units and < 5 degrees) to the table. With a scale other than 1 the table
   shows translations without unit conversion ("units"), else in centimetres.
-- Diagnostics (``--diagnostics DIAG.json``, what `logs localize` writes): a JSON list of per-query records,
-  or a dict ``{name: record}``, or a dict with a ``"queries"`` list. Each record may hold ``name``,
-  ``status``, ``coarse_cam_from_world`` (4x4, or 3x4, nested list; null = PnP failed), ``cam_from_world``,
-  ``timings`` ``{stage: seconds}``, ``confidence`` (`logs.confidence`; the report plots it against the
-  error). A query whose record says ``uncertain`` counts as a failure even when the pose file holds its pose
+- Diagnostics (``--diagnostics DIAG.json``, what `logs localize` writes; the schema and what else is read:
+  `logs.diagnostics`): records holding ``name``, ``status``, ``coarse_cam_from_world`` (null = PnP failed),
+  ``cam_from_world``, ``timings`` ``{stage: seconds}``, ``confidence`` (`logs.confidence`; the report plots
+  it against the error); a damaged field is an error naming the file, the query and the field. A query whose record says ``uncertain`` counts as a failure even when the pose file holds its pose
   (written with ``localize --keep-uncertain``), unless ``--accept-uncertain``. When any
   record holds a coarse pose, the table shows a "PnP" column (from those poses; a query with no record or a
   null coarse pose is a PnP failure) beside the "refined" column (the pose file). Timings add a second table:
@@ -58,6 +57,7 @@ import numpy as np
 
 from logs.datasets import READERS, Dataset, Frame, load_dataset, select_split, strip_image_suffix
 from logs.datasets.split import read_name_list
+from logs.diagnostics import DiagnosticsRecord, read_diagnostics
 from logs.errors import InputError
 from logs.evaluate import (
     LLFF_SUCCESS_THRESHOLDS,
@@ -67,7 +67,7 @@ from logs.evaluate import (
     pose_errors,
     success_rate,
 )
-from logs.fileio import check_distinct, check_output_file, is_inside, read_json, write_json, write_text
+from logs.fileio import check_distinct, check_output_file, is_inside, write_json, write_text
 from logs.mapdir import Map, MapInfo
 from logs.poses import read_poses
 from logs.report import report_output
@@ -176,42 +176,37 @@ def _check_listed(
 
 @dataclass
 class Diagnostics:
-    """Per-query diagnostics records by (suffix-stripped) name; see the module docstring for the fields."""
+    """The diagnostics records (`logs.diagnostics.DiagnosticsRecord`) of one file by (suffix-stripped) name,
+    and what `logs eval` asks of them. Records given as their JSON objects are read with
+    `DiagnosticsRecord.from_dict`."""
 
-    records: dict[str, dict]
+    records: dict[str, DiagnosticsRecord]
     path: Path | None = None
     settings: dict | None = None  # the run's settings (the diagnostics object of logs localize)
 
+    def __post_init__(self) -> None:
+        where = self.path if self.path is not None else "diagnostics"
+        self.records = {
+            name: r if isinstance(r, DiagnosticsRecord) else DiagnosticsRecord.from_dict(r, where, name)
+            for name, r in self.records.items()
+        }
+
     @property
     def has_coarse(self) -> bool:
-        return any("coarse_cam_from_world" in r for r in self.records.values())
+        return any(r.coarse is not None for r in self.records.values())
 
     def coarse_estimates(self) -> dict[str, np.ndarray | None]:
         """``{name: PnP pose or None}`` of the records that say something about the coarse pose."""
-        out: dict[str, np.ndarray | None] = {}
-        for name, record in self.records.items():
-            value = record.get("coarse_cam_from_world")
-            out[name] = None if value is None else _matrix(value, f"{self.path}: query {name!r}")
-        return out
+        return {name: r.coarse.cam_from_world for name, r in self.records.items() if r.coarse is not None}
 
     def stage_times(self) -> dict[str, dict[str, float]]:
         """``{stage: {name: seconds}}`` in first-seen order, then ``"total"`` (the per-query sum) if any."""
         stages: dict[str, dict[str, float]] = {}
         totals: dict[str, float] = {}
         for name, record in self.records.items():
-            timings = record.get("timings") or {}
-            if not isinstance(timings, Mapping):
-                raise InputError(
-                    f"{self.path}: query {name!r}: 'timings' must be an object {{stage: seconds}}"
-                )
-            for stage, seconds in timings.items():
-                if isinstance(seconds, bool) or not isinstance(seconds, (int, float)) or not seconds >= 0:
-                    raise InputError(
-                        f"{self.path}: query {name!r}: timing {stage!r} must be a non-negative number, "
-                        f"got {seconds!r}"
-                    )
-                stages.setdefault(str(stage), {})[name] = float(seconds)
-                totals[name] = totals.get(name, 0.0) + float(seconds)
+            for stage, seconds in record.timings.items():
+                stages.setdefault(stage, {})[name] = seconds
+                totals[name] = totals.get(name, 0.0) + seconds
         if stages and TOTAL_STAGE not in stages:
             stages[TOTAL_STAGE] = totals
         return stages
@@ -226,20 +221,16 @@ class Diagnostics:
         """Names whose record's ``cam_from_world`` differs from ``estimates`` (a sign of mismatched files)."""
         out = []
         for name, record in self.records.items():
-            value = record.get("cam_from_world")
             est = estimates.get(name)
-            if value is None or est is None:
+            if record.cam_from_world is None or est is None:
                 continue
-            try:
-                if not np.allclose(np.asarray(value, dtype=np.float64)[:3], est[:3], atol=tol, rtol=0.0):
-                    out.append(name)
-            except (TypeError, ValueError):
+            if not np.allclose(record.cam_from_world[:3], np.asarray(est)[:3], atol=tol, rtol=0.0):
                 out.append(name)
         return sorted(out)
 
     def uncertain_names(self) -> list[str]:
         """Queries localize reported `uncertain` (a pose below its confidence threshold)."""
-        return sorted(n for n, r in self.records.items() if r.get("status") == STATUS_UNCERTAIN)
+        return sorted(n for n, r in self.records.items() if r.status == STATUS_UNCERTAIN)
 
     def confidence_points(
         self, ground_truth: Mapping[str, np.ndarray], scale: float = 1.0
@@ -248,15 +239,14 @@ class Diagnostics:
         ground truth: the errors of the record's own pose (uncertain poses included), translation x ``scale``."""
         points: list[dict[str, object]] = []
         for name, record in self.records.items():
-            score, value = record.get("confidence"), record.get("cam_from_world")
-            if not isinstance(score, (int, float)) or value is None or name not in ground_truth:
+            if record.confidence is None or record.cam_from_world is None or name not in ground_truth:
                 continue
-            t_err, r_err = pose_errors(_matrix(value, f"{self.path}: query {name!r}"), ground_truth[name])
+            t_err, r_err = pose_errors(record.cam_from_world, ground_truth[name])
             points.append(
                 {
                     "name": name,
-                    "status": record.get("status"),
-                    "confidence": float(score),
+                    "status": record.status,
+                    "confidence": record.confidence,
                     "t_err": scale * t_err,
                     "r_err": r_err,
                 }
@@ -269,48 +259,19 @@ class Diagnostics:
         return float(value) if isinstance(value, (int, float)) else None
 
     def status_counts(self) -> dict[str, int]:
-        counts = Counter(str(r["status"]) for r in self.records.values() if r.get("status") is not None)
+        counts = Counter(r.status for r in self.records.values() if r.status is not None)
         return dict(sorted(counts.items()))
 
 
 def load_diagnostics(path: str | Path) -> Diagnostics:
-    """Read a diagnostics JSON (a list of records, ``{name: record}`` or ``{"queries": [...]}``)."""
+    """Read a diagnostics file with `logs.diagnostics.read_diagnostics` (a localize file, a list of records
+    or ``{name: record}``), the records by suffix-stripped name."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"diagnostics file not found: {path}")
-    data = read_json(path, "diagnostics file")
-    settings = None
-    if isinstance(data, dict) and isinstance(data.get("queries"), list):
-        settings = data.get("settings") if isinstance(data.get("settings"), dict) else None
-        data = data["queries"]
-    raw: dict[str, dict] = {}
-    if isinstance(data, list):
-        for i, record in enumerate(data):
-            if not isinstance(record, dict) or not isinstance(record.get("name"), str):
-                raise InputError(f"{path}: record {i} must be an object with a string 'name'")
-            if record["name"] in raw:
-                raise InputError(f"{path}: duplicate record for {record['name']!r}")
-            raw[record["name"]] = record
-    elif isinstance(data, dict):
-        for key, record in data.items():
-            if not isinstance(record, dict):
-                raise InputError(f"{path}: record {key!r} must be an object")
-            raw[str(record.get("name", key))] = record
-    else:
-        raise InputError(f"{path}: expected a list of per-query records or an object keyed by query name")
-    return Diagnostics(records=normalize_names(raw, str(path)), path=path, settings=settings)
-
-
-def _matrix(value: object, what: str) -> np.ndarray:
-    try:
-        m = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise InputError(f"{what}: coarse_cam_from_world is not a numeric matrix") from None
-    if m.shape == (3, 4):
-        m = np.vstack([m, [0.0, 0.0, 0.0, 1.0]])
-    if m.shape != (4, 4):
-        raise InputError(f"{what}: coarse_cam_from_world must be 4x4 (or 3x4), got shape {m.shape}")
-    return m
+    read = read_diagnostics(path)
+    records = normalize_names({r.name: r for r in read.records}, str(path))
+    return Diagnostics(records=records, path=path, settings=read.settings)
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -468,8 +429,8 @@ def query_csv(evaluation: Evaluation) -> str:
             c = coarse[name]
             row += [c.status, repr(float(c.t_err)), repr(float(c.r_err))]
         if diag is not None:
-            status = diag.records.get(name, {}).get("status")
-            row.append("" if status is None else str(status))
+            record = diag.records.get(name)
+            row.append("" if record is None or record.status is None else record.status)
         row += [repr(times[stage][name]) if name in times[stage] else "" for stage in stages]
         writer.writerow(row)
     return buffer.getvalue()

@@ -13,12 +13,12 @@ the frame of the mapping poses around it (`logs.alignment`; `--no-align` keeps t
 diagnostics keep both and name the mapping views used.
 
 Outputs: the pose file (`name qw qx qy qz tx ty tz`, cam_from_world, sorted by name) and the diagnostics, a
-JSON object (`DIAGNOSTICS_FORMAT`: the map, the settings, and a ``queries`` list of per-query records: status,
-reason, retrieved images, inliers, coarse and final pose, costs, iterations, covariance, time per stage). Both
-are rewritten atomically after every query (`ResultWriter`), so they are valid at every moment and an
-interrupted batch keeps what it finished; ``--resume`` (with ``--diagnostics``) skips the queries already
-recorded, after checking that the map and settings are the ones they were made with. Every query image is
-read and checked before the first query runs.
+JSON object (`logs.diagnostics`, the schema `logs eval` reads too: the map, the settings, and a ``queries``
+list of per-query records: status, reason, retrieved images, inliers, coarse and final pose, costs, iterations,
+covariance, time per stage). Both are rewritten atomically after every query (`ResultWriter`), so they are
+valid at every moment and an interrupted batch keeps what it finished; ``--resume`` (with ``--diagnostics``)
+skips the queries already recorded, after checking that the map and settings are the ones they were made with.
+Every query image is read and checked before the first query runs.
 """
 
 from __future__ import annotations
@@ -49,9 +49,11 @@ from logs.datasets.images import (
     strip_image_suffix,
 )
 from logs.datasets.split import read_name_list
+from logs.diagnostics import FORMAT as DIAGNOSTICS_FORMAT
+from logs.diagnostics import CoarseRecord, DiagnosticsRecord, read_diagnostics, write_diagnostics
 from logs.errors import InputError
 from logs.features import read_grey
-from logs.fileio import check_distinct, check_output_file, read_bytes, read_json, write_json
+from logs.fileio import check_distinct, check_output_file, read_bytes
 from logs.geometry import camera_of
 from logs.mapdir import MAP_JSON, Map, MapInfo
 from logs.options import float_at_least, fraction, positive_int
@@ -59,8 +61,6 @@ from logs.poses import write_poses
 from logs.status import STATUS_FAILED, STATUS_OK, STATUS_UNCERTAIN
 
 REFINERS = ("gauss-newton", "adam")
-DIAGNOSTICS_FORMAT = "logs-localize-diagnostics"
-DIAGNOSTICS_VERSION = 1
 
 
 @dataclass
@@ -90,35 +90,39 @@ class QueryResult:
     evidence: Evidence | None = None
     confidence: float | None = None  # logs.confidence.confidence of the evidence
 
-    def record(self) -> dict:
+    def record(self) -> DiagnosticsRecord:
+        """The query's diagnostics record (`logs.diagnostics`)."""
         c = self.coarse
-        rec: dict = {
-            "name": self.name,
-            "status": self.status,
-            "reason": self.reason,
-            "confidence": self.confidence,
-            "cam_from_world": None if self.cam_from_world is None else self.cam_from_world.tolist(),
-            "timings": self.timings,
-        }
+        coarse = None
         if c is not None:
-            rec |= {
-                "coarse_status": c.status,
-                "coarse_detail": c.detail,
-                "coarse_cam_from_world": None if c.cam_from_world is None else c.cam_from_world.tolist(),
-                "num_inliers": c.num_inliers,
-                "num_correspondences": c.num_correspondences,
-                "retrieved": c.retrieved,
-                "place": c.place,
-                "coarse_mode": c.mode,
-                "coarse_path": c.path,
-                "coarse_attempts": c.attempts,
-            }
-        if self.evidence is not None:
-            rec["evidence"] = self.evidence.to_dict()
+            coarse = CoarseRecord(
+                status=c.status,
+                detail=c.detail,
+                cam_from_world=c.cam_from_world,
+                num_inliers=c.num_inliers,
+                num_correspondences=c.num_correspondences,
+                retrieved=c.retrieved,
+                place=c.place,
+                mode=c.mode,
+                path=c.path,
+                attempts=c.attempts,
+            )
+        refinement = None
         if self.refinement is not None:
-            r = self.refinement
-            rec["refinement"] = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in r.items()}
-        return rec
+            refinement = {
+                k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in self.refinement.items()
+            }
+        return DiagnosticsRecord(
+            name=self.name,
+            status=self.status,
+            reason=self.reason,
+            confidence=self.confidence,
+            cam_from_world=self.cam_from_world,
+            timings=self.timings,
+            coarse=coarse,
+            evidence=None if self.evidence is None else self.evidence.to_dict(),
+            refinement=refinement,
+        )
 
 
 class Localizer:
@@ -322,32 +326,27 @@ class ResultWriter:
         # The statuses whose poses go into the pose file (an uncertain pose only when asked for).
         self.written = {STATUS_OK, STATUS_UNCERTAIN} if keep_uncertain else {STATUS_OK}
         self.order = {name: i for i, name in enumerate(names)}
-        self.records: dict[str, dict] = {}
+        self.records: dict[str, DiagnosticsRecord] = {}
         if resume:
             if diagnostics is None:
                 raise InputError("--resume needs --diagnostics: the record of which queries are done")
             if diagnostics.exists():
                 self.records = self._earlier_records(diagnostics)
 
-    def _earlier_records(self, path: Path) -> dict[str, dict]:
-        data = read_json(path, "diagnostics")
-        if not (isinstance(data, dict) and data.get("format") == DIAGNOSTICS_FORMAT):
+    def _earlier_records(self, path: Path) -> dict[str, DiagnosticsRecord]:
+        earlier = read_diagnostics(path)
+        if earlier.format != DIAGNOSTICS_FORMAT:
             raise InputError(f"{path}: not the diagnostics of a logs localize run; cannot resume from it")
-        earlier = data.get("settings")
-        if earlier != self.settings:
+        if earlier.settings != self.settings:
+            before = earlier.settings or {}
             keys = sorted(
-                k
-                for k in set(self.settings) | set(earlier or {})
-                if (earlier or {}).get(k) != self.settings.get(k)
+                k for k in set(self.settings) | set(before) if before.get(k) != self.settings.get(k)
             )
             raise InputError(
                 f"--resume: {path} was made with another map or other settings (differs in: {', '.join(keys)}); "
                 "run without --resume to start over"
             )
-        records = data.get("queries")
-        if not isinstance(records, list) or not all(isinstance(r, dict) and "name" in r for r in records):
-            raise InputError(f"{path}: damaged diagnostics (no list of query records)")
-        done = {str(r["name"]): r for r in records}
+        done = {r.name: r for r in earlier.records}
         foreign = sorted(set(done) - set(self.order))
         if foreign:
             raise InputError(
@@ -365,26 +364,16 @@ class ResultWriter:
 
     def write(self) -> None:
         poses = {
-            name: np.asarray(r["cam_from_world"], dtype=np.float64)
+            name: r.cam_from_world
             for name, r in self.records.items()
-            if r.get("status") in self.written and r.get("cam_from_world") is not None
+            if r.status in self.written and r.cam_from_world is not None
         }
         write_poses(self.out, poses)
         if self.diagnostics is not None:
-            write_json(self.diagnostics, diagnostics_document(self.settings, self.sorted_records()))
+            write_diagnostics(self.diagnostics, self.settings, self.sorted_records())
 
-    def sorted_records(self) -> list[dict]:
-        return sorted(self.records.values(), key=lambda r: self.order.get(r["name"], len(self.order)))
-
-
-def diagnostics_document(settings: dict, records: list[dict]) -> dict:
-    """The diagnostics file's content: format, version, the run's settings and the per-query records."""
-    return {
-        "format": DIAGNOSTICS_FORMAT,
-        "version": DIAGNOSTICS_VERSION,
-        "settings": settings,
-        "queries": records,
-    }
+    def sorted_records(self) -> list[DiagnosticsRecord]:
+        return sorted(self.records.values(), key=lambda r: self.order.get(r.name, len(self.order)))
 
 
 def localize_all(
@@ -499,13 +488,13 @@ def run(args: argparse.Namespace) -> int:
     else:
         localize_all(localizer, frames, writer)
     records = writer.sorted_records()
-    others = [r for r in records if r.get("status") != STATUS_OK]
-    uncertain = sum(r.get("status") == STATUS_UNCERTAIN for r in others)
+    others = [r for r in records if r.status != STATUS_OK]
+    uncertain = sum(r.status == STATUS_UNCERTAIN for r in others)
     kept = " (in the pose file: --keep-uncertain)" if args.keep_uncertain else " (diagnostics only)"
     print(
         f"{len(records) - len(others)} of {len(records)} queries localized, {uncertain} uncertain"
         f"{kept if uncertain else ''}, {len(others) - uncertain} failed; poses written to {args.out}"
     )
     for r in others:
-        print(f"  {r.get('status')}: {r['name']} ({r.get('reason')})")
+        print(f"  {r.status}: {r.name} ({r.reason})")
     return 0

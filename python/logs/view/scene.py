@@ -453,7 +453,7 @@ def build_scene(
     elif isinstance(diagnostics, Mapping):
         records = _by_name(diagnostics, "diagnostics")
     else:
-        records = dict(diagnostics.records)
+        records = {name: r.to_dict() for name, r in diagnostics.records.items()}
     names = set(estimates) | set(records)
     if names:  # with nothing localized, the ground truth alone places no query
         names |= set(gt_poses)
