@@ -81,12 +81,6 @@ def test_diagonal_split_and_compose_sizes():
     assert img.shape[1] == 3 * 6 + 2 * report.OVERLAY_GAP
 
 
-def test_markdown_to_html_tables_and_escaping():
-    text = "| metric | a\\|b |\n|---|---:|\n| x<y | 1 |\n\nstatus: ok 3\n"
-    page = report.markdown_to_html(text)
-    assert "<th>a|b</th>" in page and "<td>x&lt;y</td>" in page and "<p>status: ok 3</p>" in page
-
-
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory):
     """A room map and a nerfstudio dataset rendered from it: v0 maps, v1..v5 are queries."""

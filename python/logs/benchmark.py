@@ -76,6 +76,7 @@ from logs.mapdir import Map
 from logs.mapping import DEPTH_SOURCES, FORMAT_PRESETS, PRESETS, MapConfig, build_map
 from logs.poses import write_poses
 from logs.status import STATUS_FAILED, STATUS_OK, STATUS_UNCERTAIN
+from logs.tables import Table
 
 KIND = "benchmark"
 FORMAT = "logs-benchmark"
@@ -487,12 +488,12 @@ def _cell(key: str, value: object, row: dict) -> str:
 
 def markdown(rows: list[dict], recalls: list[str]) -> str:
     cols = table_columns(recalls)
-    lines = ["| " + " | ".join(h for _, h in cols) + " |", "|---|" + "---:|" * (len(cols) - 1)]
+    cells = []
     for row in rows:
         values = table_values(row, recalls)
-        lines.append("| " + " | ".join(_cell(k, values[k], row) for k, _ in cols) + " |")
+        cells.append([_cell(k, values[k], row) for k, _ in cols])
     errors = [f"- {r['name']}: {r['error']}" for r in rows if "error" in r]
-    text = "\n".join(lines) + "\n"
+    text = Table([h for _, h in cols], cells).markdown()
     if errors:
         text += "\nerrors:\n" + "\n".join(errors) + "\n"
     return text

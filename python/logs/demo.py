@@ -16,7 +16,7 @@ from pathlib import Path
 from logs.datasets import load_dataset, select_split
 from logs.diagnostics import DiagnosticsRecord, write_diagnostics
 from logs.errors import InputError
-from logs.evaluate import EvalResult, evaluate, markdown_table
+from logs.evaluate import EvalResult, evaluate, metrics_table
 from logs.fileio import OutputDir
 from logs.localize import LocalizeConfig, Localizer, localize_all
 from logs.mapdir import Map
@@ -73,7 +73,7 @@ def run_demo(out: Path, *, num_mapping: int = 10, iterations: int = 1500) -> dic
 
     print("[4/4] writing the report")
     t0 = time.perf_counter()
-    table = markdown_table(results)
+    table = metrics_table(results)
     best = diagnostics["Gauss-Newton"]
     by_name = {f.name: f for f in queries}
     overlay_sources = {
@@ -84,7 +84,7 @@ def run_demo(out: Path, *, num_mapping: int = 10, iterations: int = 1500) -> dic
     files = write_report(
         out / "report",
         results,
-        summary_markdown=table,
+        summary=[table],
         gaussians=Map.load(out / "map").gaussians,
         overlay_sources=overlay_sources,
         overlay_method="Gauss-Newton",
@@ -99,7 +99,7 @@ def run_demo(out: Path, *, num_mapping: int = 10, iterations: int = 1500) -> dic
     )
     timings["report"] = time.perf_counter() - t0
     print()
-    print(table)
+    print(table.markdown())
     print("time (s): " + ", ".join(f"{k} {v:.1f}" for k, v in timings.items()))
     print(f"report: {Path(files.index).resolve()}")
     return results

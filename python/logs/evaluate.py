@@ -1,4 +1,4 @@
-"""Pose-accuracy metrics: per-query errors, medians, recalls, CSV and Markdown reports.
+"""Pose-accuracy metrics: per-query errors, medians, recalls, CSV and the metric table (`logs.tables`).
 
 Contract:
 - Translation error = distance between the camera centres of the estimated and the ground-truth
@@ -33,6 +33,7 @@ import numpy as np
 from .errors import InputError
 from .fileio import write_text
 from .geometry import camera_center, check_pose, rotation_angle
+from .tables import Table
 
 # (key, translation threshold in metres, rotation threshold in degrees), the paper's recall thresholds.
 RECALL_THRESHOLDS: tuple[tuple[str, float, float], ...] = (
@@ -198,7 +199,17 @@ def markdown_table(
     translation_unit: str = "cm",
     success: tuple[float, float] | None = None,
 ) -> str:
-    """A Markdown table with one column per named method (in the mapping's order) and one row per metric.
+    """`metrics_table` as Markdown."""
+    return metrics_table(results, translation_unit=translation_unit, success=success).markdown()
+
+
+def metrics_table(
+    results: Mapping[str, EvalResult],
+    *,
+    translation_unit: str = "cm",
+    success: tuple[float, float] | None = None,
+) -> Table:
+    """A table with one column per named method (in the mapping's order) and one row per metric.
 
     ``translation_unit`` is "cm" or "m" for metric datasets, "units" for NeRF units (no conversion). With
     ``success = (t, r)`` a row "success rate" (see `success_rate`) is added, e.g. ``LLFF_SUCCESS_THRESHOLDS``.
@@ -229,10 +240,7 @@ def markdown_table(
         t, r = success
         label = f"success (t < {t:g}, r < {r:g}°) (%)"  # t in the records' unit (metres or NeRF units)
         rows.append((label, [_fmt(100.0 * success_rate(results[m].records, t, r), 1) for m in methods]))
-    header = "| metric | " + " | ".join(m.replace("|", "\\|") for m in methods) + " |"
-    rule = "|---|" + "---:|" * len(methods)
-    body = ["| " + label + " | " + " | ".join(cells) + " |" for label, cells in rows]
-    return "\n".join([header, rule, *body]) + "\n"
+    return Table(["metric", *methods], [[label, *cells] for label, cells in rows])
 
 
 def _fmt(value: float, digits: int) -> str:

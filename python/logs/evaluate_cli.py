@@ -55,6 +55,7 @@ from typing import TypeVar
 
 import numpy as np
 
+from logs import tables
 from logs.datasets import READERS, Dataset, Frame, load_dataset, select_split, strip_image_suffix
 from logs.datasets.split import read_name_list
 from logs.diagnostics import DiagnosticsRecord, read_diagnostics
@@ -63,7 +64,7 @@ from logs.evaluate import (
     LLFF_SUCCESS_THRESHOLDS,
     EvalResult,
     evaluate,
-    markdown_table,
+    metrics_table,
     pose_errors,
     success_rate,
 )
@@ -72,6 +73,7 @@ from logs.mapdir import Map, MapInfo
 from logs.poses import read_poses
 from logs.report import report_output
 from logs.status import STATUS_UNCERTAIN
+from logs.tables import Block, Table
 
 COARSE_LABEL = "PnP"
 REFINED_LABEL = "refined"
@@ -379,27 +381,34 @@ def _success(result: EvalResult, t: float, r: float) -> float:
     return success_rate(result.records, t, r)
 
 
-def summary_markdown(evaluation: Evaluation) -> str:
-    """The metric table (methods side by side), then the timing table and status counts when available."""
-    text = markdown_table(
-        evaluation.results, translation_unit=evaluation.translation_unit, success=evaluation.success
-    )
+def summary_blocks(evaluation: Evaluation) -> list[Block]:
+    """The metric table (methods side by side), then the timing table and status counts when available, and
+    a line naming the ignored estimates (`logs.tables` blocks: stdout and --markdown, and the report)."""
+    blocks: list[Block] = [
+        metrics_table(
+            evaluation.results, translation_unit=evaluation.translation_unit, success=evaluation.success
+        )
+    ]
     diag = evaluation.diagnostics
     if diag is not None:
         timings = diag.median_timings()
         if timings:
             counts = {stage: len(v) for stage, v in diag.stage_times().items()}
-            lines = ["| stage | median time (s) | queries |", "|---|---:|---:|"]
-            lines += [f"| {stage} | {seconds:.3f} | {counts[stage]} |" for stage, seconds in timings.items()]
-            text += "\n" + "\n".join(lines) + "\n"
+            rows = [[stage, f"{seconds:.3f}", str(counts[stage])] for stage, seconds in timings.items()]
+            blocks.append(Table(["stage", "median time (s)", "queries"], rows))
         statuses = diag.status_counts()
         if statuses:
-            text += "\nstatus: " + ", ".join(f"{status} {n}" for status, n in statuses.items()) + "\n"
+            blocks.append("status: " + ", ".join(f"{status} {n}" for status, n in statuses.items()))
     ignored = evaluation.result.ignored_names
     if ignored:
         shown = ", ".join(ignored[:5]) + (", ..." if len(ignored) > 5 else "")
-        text += f"\nignored {len(ignored)} estimate(s) not in the ground truth: {shown}\n"
-    return text
+        blocks.append(f"ignored {len(ignored)} estimate(s) not in the ground truth: {shown}")
+    return blocks
+
+
+def summary_markdown(evaluation: Evaluation) -> str:
+    """`summary_blocks` as Markdown (what `logs eval` prints)."""
+    return tables.markdown(summary_blocks(evaluation))
 
 
 def query_csv(evaluation: Evaluation) -> str:
@@ -637,7 +646,8 @@ def run(args: argparse.Namespace) -> int:
                 f"from the pose file (e.g. {', '.join(mismatched[:3])}); the pose file is evaluated",
                 file=sys.stderr,
             )
-    markdown = summary_markdown(evaluation)
+    summary = summary_blocks(evaluation)
+    markdown = tables.markdown(summary)
     summary_json = json.dumps(summary_dict(evaluation), indent=2, allow_nan=False) + "\n"
     csv_text = query_csv(evaluation)
 
@@ -649,7 +659,7 @@ def run(args: argparse.Namespace) -> int:
     if args.csv is not None:
         write_text(args.csv, csv_text)
     if args.report is not None:
-        _write_report(args, evaluation, markdown, summary_json, csv_text, gt, map_info)
+        _write_report(args, evaluation, summary, summary_json, csv_text, gt, map_info)
     return 0
 
 
@@ -690,7 +700,7 @@ def _nerf_scale(dataset: Dataset | None) -> float:
 def _write_report(
     args: argparse.Namespace,
     evaluation: Evaluation,
-    markdown: str,
+    summary: list[Block],
     summary_json: str,
     csv_text: str,
     gt: GroundTruth,
@@ -722,7 +732,7 @@ def _write_report(
     files = report.write_report(
         args.report,
         evaluation.results,
-        summary_markdown=markdown,
+        summary=summary,
         gaussians=gaussians,
         overlay_sources=sources,
         num_overlays=args.overlays,
@@ -749,6 +759,7 @@ __all__ = [
     "load_ground_truth",
     "normalize_names",
     "query_csv",
+    "summary_blocks",
     "summary_dict",
     "summary_markdown",
 ]
@@ -761,11 +772,7 @@ def _run_perturb(args: argparse.Namespace) -> int:
 
     if args.map is None:
         raise InputError("--protocol perturb needs --map MAP_DIR")
-    rows = [
-        "| preset | refiner | re-init | queries | success start | success refined | t < 0.05 | r < 5° | "
-        "median t (units) | median r (°) | median s/query |",
-        "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
-    ]
+    rows = []
     summary = {}
     t_ok, r_ok = LLFF_SUCCESS_THRESHOLDS
     reinit = None if args.no_reinit else ReinitConfig()
@@ -783,10 +790,19 @@ def _run_perturb(args: argparse.Namespace) -> int:
             r_rate = float(np.mean([q.r_err < r_ok for q in r.records])) if r.records else 0.0
             accepted = sum(bool((q.get("reinit") or {}).get("accepted")) for q in run.records)
             rows.append(
-                f"| {preset} | {refiner} | {'off' if reinit is None else f'{accepted}/{len(run.records)}'} | "
-                f"{r.num_queries} | {100 * run.success_start:.1f} % | {100 * run.success:.1f} % | "
-                f"{100 * t_rate:.1f} % | {100 * r_rate:.1f} % | {r.median_translation_m:.4f} | "
-                f"{r.median_rotation_deg:.3f} | {run.median_seconds:.2f} |"
+                [
+                    preset,
+                    refiner,
+                    "off" if reinit is None else f"{accepted}/{len(run.records)}",
+                    str(r.num_queries),
+                    f"{100 * run.success_start:.1f} %",
+                    f"{100 * run.success:.1f} %",
+                    f"{100 * t_rate:.1f} %",
+                    f"{100 * r_rate:.1f} %",
+                    f"{r.median_translation_m:.4f}",
+                    f"{r.median_rotation_deg:.3f}",
+                    f"{run.median_seconds:.2f}",
+                ]
             )
             summary[f"{preset}/{refiner}"] = {
                 "success": run.success,
@@ -797,7 +813,9 @@ def _run_perturb(args: argparse.Namespace) -> int:
                 "median_seconds": run.median_seconds,
                 **r.to_dict(),
             }
-    markdown = "\n".join(rows) + "\n"
+    header = ["preset", "refiner", "re-init", "queries", "success start", "success refined", "t < 0.05"]
+    header += ["r < 5°", "median t (units)", "median r (°)", "median s/query"]
+    markdown = Table(header, rows, align=["left"] * 3 + ["right"] * 8).markdown()
     sys.stdout.write(markdown)
     if args.markdown is not None:
         write_text(args.markdown, markdown)

@@ -14,9 +14,9 @@ Contract of `write_report(out_dir, results, ...)` (``out_dir`` is created if nee
   lower-right, split on the image diagonal] [mean absolute RGB difference, colour-mapped 0..`DIFF_VMAX`]
   [mask over the query, only when the source has a ``mask_path``]. Panels are the query's intrinsics scaled
   down to at most `OVERLAY_MAX_WIDTH` pixels wide (rendering needs ``gaussians``).
-- ``index.html``: one self-contained static page with relative links only: the summary (the Markdown tables
-  passed as ``summary_markdown``, else `evaluate.markdown_table`), the plots, the overlays, the per-query
-  errors (collapsed) and links to the ``attachments`` (file name → text, written beside it).
+- ``index.html``: one self-contained static page with relative links only: the summary (the tables and lines
+  passed as ``summary``, `logs.tables` blocks, else `evaluate.metrics_table`), the plots, the overlays, the
+  per-query errors (collapsed) and links to the ``attachments`` (file name → text, written beside it).
 - The report is built in ``out_dir.partial`` and moved into place when complete (`report_output`): an existing
   ``out_dir`` is only replaced when it is a report logs wrote (or an empty folder). Every file is written
   atomically (temp file + rename). Problems that only cost an overlay or a mask (an
@@ -39,13 +39,14 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 
-from logs import _core
+from logs import _core, tables
 from logs.datasets import Intrinsics, load_rgb
 from logs.datasets.images import decode_image
 from logs.errors import InputError, LogsError
-from logs.evaluate import STATUS_OK, EvalResult, markdown_table
+from logs.evaluate import STATUS_OK, EvalResult, metrics_table
 from logs.fileio import OutputDir, write_bytes, write_png, write_text
 from logs.status import STATUS_UNCERTAIN
+from logs.tables import Block, Table
 
 if TYPE_CHECKING:
     from matplotlib.axis import Axis
@@ -449,38 +450,6 @@ def _safe_name(name: str) -> str:
 # ----------------------------------------------------------------------------------------------------------
 
 
-def markdown_to_html(text: str) -> str:
-    """The pipe tables and plain lines of `evaluate.markdown_table`-style Markdown as HTML."""
-    out: list[str] = []
-    table: list[list[str]] = []
-
-    def flush() -> None:
-        if not table:
-            return
-        head, *body = table
-        out.append("<table>")
-        out.append("<tr>" + "".join(f"<th>{html.escape(c)}</th>" for c in head) + "</tr>")
-        for row in body:
-            cells = "".join(f"<td>{html.escape(c)}</td>" for c in row)
-            out.append(f"<tr>{cells}</tr>")
-        out.append("</table>")
-        table.clear()
-
-    for line in text.splitlines():
-        stripped = line.strip()
-        if stripped.startswith("|"):
-            cells = [c.strip().replace("\\|", "|") for c in re.split(r"(?<!\\)\|", stripped)[1:-1]]
-            if all(re.fullmatch(r":?-+:?", c) for c in cells):
-                continue
-            table.append(cells)
-            continue
-        flush()
-        if stripped:
-            out.append(f"<p>{html.escape(stripped)}</p>")
-    flush()
-    return "\n".join(out)
-
-
 _STYLE = """
 body { font-family: sans-serif; margin: 1.5em; color: #222; }
 table { border-collapse: collapse; margin: 0.5em 0 1em 0; font-size: 0.9em; }
@@ -497,35 +466,33 @@ def _fmt(value: float, factor: float = 1.0, digits: int = 3) -> str:
     return "inf" if not math.isfinite(value) else f"{value * factor:.{digits}f}"
 
 
-def _query_table(results: Mapping[str, EvalResult], factor: float, unit: str) -> str:
+def _query_table(results: Mapping[str, EvalResult], factor: float, unit: str) -> Table:
     methods = list(results)
     by_method = {m: {r.name: r for r in results[m].records} for m in methods}
     names = sorted({r.name for m in methods for r in results[m].records})
-    head = "<tr><th>query</th>" + "".join(
-        f"<th>{html.escape(m)} status</th><th>{html.escape(m)} t ({unit})</th><th>{html.escape(m)} r (°)</th>"
-        for m in methods
-    )
-    rows = [head + "</tr>"]
-    for name in names:
-        cells = [f"<td>{html.escape(name)}</td>"]
+    header = ["query"]
+    for m in methods:
+        header += [f"{m} status", f"{m} t ({unit})", f"{m} r (°)"]
+    rows, classes = [], {}
+    for i, name in enumerate(names):
+        row = [name]
         for m in methods:
             r = by_method[m].get(name)
             if r is None:
-                cells.append("<td></td><td></td><td></td>")
+                row += ["", "", ""]
                 continue
-            css = "" if r.status == STATUS_OK else ' class="fail"'
-            cells.append(
-                f"<td{css}>{html.escape(r.status)}</td><td>{_fmt(r.t_err, factor)}</td><td>{_fmt(r.r_err)}</td>"
-            )
-        rows.append("<tr>" + "".join(cells) + "</tr>")
-    return "<table>\n" + "\n".join(rows) + "\n</table>"
+            if r.status != STATUS_OK:
+                classes[(i, len(row))] = "fail"
+            row += [r.status, _fmt(r.t_err, factor), _fmt(r.r_err)]
+        rows.append(row)
+    return Table(header, rows, classes=classes)
 
 
 def write_report(
     out_dir: str | os.PathLike[str],
     results: EvalResult | Mapping[str, EvalResult],
     *,
-    summary_markdown: str | None = None,
+    summary: Sequence[Block] | None = None,
     gaussians: _core.Gaussians | None = None,
     overlay_sources: Mapping[str, OverlaySource] | None = None,
     num_overlays: int = 6,
@@ -614,18 +581,15 @@ def write_report(
             write_text(path, text)
             files.attachments.append(path)
 
-        summary = (
-            summary_markdown
-            if summary_markdown is not None
-            else markdown_table(results, translation_unit=translation_unit, success=success)
-        )
+        if summary is None:
+            summary = [metrics_table(results, translation_unit=translation_unit, success=success)]
         parts = [
             "<!DOCTYPE html>",
             '<html lang="en"><head><meta charset="utf-8">',
             f"<title>{html.escape(title)}</title><style>{_STYLE}</style></head><body>",
             f"<h1>{html.escape(title)}</h1>",
             "<h2>Summary</h2>",
-            markdown_to_html(summary),
+            tables.html(summary),
         ]
         if files.attachments:
             links = " · ".join(
@@ -648,14 +612,18 @@ def write_report(
             ]
             uncertain = [p for p in confidence_points if p.get("status") == STATUS_UNCERTAIN]
             if uncertain:
-                rows = "".join(
-                    f"<tr><td>{html.escape(str(p['name']))}</td><td>{float(p['confidence']):.3f}</td>"
-                    f"<td>{_fmt(float(p['t_err']), factor, 2)}</td><td>{_fmt(float(p['r_err']), 1.0, 2)}</td></tr>"
+                rows = [
+                    [
+                        str(p["name"]),
+                        f"{float(p['confidence']):.3f}",
+                        _fmt(float(p["t_err"]), factor, 2),
+                        _fmt(float(p["r_err"]), 1.0, 2),
+                    ]
                     for p in sorted(uncertain, key=lambda p: float(p["confidence"]))
-                )
+                ]
+                caption = f"{len(uncertain)} uncertain queries (not counted as localized)"
                 parts.append(
-                    f"<p>{len(uncertain)} uncertain queries (not counted as localized):</p><table><tr><th>query"
-                    f"</th><th>confidence</th><th>t ({unit})</th><th>r (°)</th></tr>{rows}</table>"
+                    Table(["query", "confidence", f"t ({unit})", "r (°)"], rows, caption=caption).html()
                 )
         if files.overlays:
             parts.append("<h2>Overlays</h2>")
@@ -677,7 +645,7 @@ def write_report(
         parts += [
             "<h2>Per-query errors</h2>",
             "<details><summary>show all queries</summary>",
-            _query_table(results, factor, unit),
+            _query_table(results, factor, unit).html(),
             "</details>",
             "</body></html>",
         ]
@@ -701,7 +669,6 @@ __all__ = [
     "confidence_curve",
     "diagonal_split",
     "difference_heatmap",
-    "markdown_to_html",
     "plot_cdf",
     "plot_confidence",
     "plot_scatter",
