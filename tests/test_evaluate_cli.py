@@ -10,8 +10,10 @@ import cv2
 import numpy as np
 import pytest
 
-from logs import cli, evaluate_cli
+from logs import cli
 from logs.errors import InputError
+from logs.eval_inputs import Diagnostics, load_diagnostics, normalize_names
+from logs.eval_results import evaluate_poses, summary_markdown
 from logs.evaluate import RECALL_THRESHOLDS
 from logs.geometry import exp_so3, make_pose
 from logs.poses import write_poses
@@ -223,18 +225,18 @@ def test_eval_diagnostics_pnp_and_refined_side_by_side(files, monkeypatch, capsy
 
 
 def test_evaluate_poses_api_orders_pnp_before_refined():
-    diag = evaluate_cli.Diagnostics({r["name"].removesuffix(".png"): r for r in diagnostics_records()})
-    ev = evaluate_cli.evaluate_poses(ESTIMATES, GT, diagnostics=diag)
+    diag = Diagnostics({r["name"].removesuffix(".png"): r for r in diagnostics_records()})
+    ev = evaluate_poses(ESTIMATES, GT, diagnostics=diag)
     assert list(ev.results) == ["PnP", "refined"] and ev.coarse == "PnP" and ev.main == "refined"
     coarse = {r.name: r for r in ev.results["PnP"].records}
     assert coarse["q0"].t_err == pytest.approx(0.008) and coarse["q0"].r_err == pytest.approx(1.0)
     assert coarse["q2"].status == "failed" and coarse["q4"].status == "missing"
-    table = evaluate_cli.summary_markdown(ev)
+    table = summary_markdown(ev)
     assert table.splitlines()[0] == "| metric | PnP | refined |"
     # Without coarse poses in the diagnostics there is one column, but the timing table stays.
-    no_coarse = evaluate_cli.Diagnostics({"q0": {"timings": {"refine": 0.2}}})
-    ev = evaluate_cli.evaluate_poses(ESTIMATES, GT, diagnostics=no_coarse)
-    assert list(ev.results) == ["refined"] and "| refine | 0.200 | 1 |" in evaluate_cli.summary_markdown(ev)
+    no_coarse = Diagnostics({"q0": {"timings": {"refine": 0.2}}})
+    ev = evaluate_poses(ESTIMATES, GT, diagnostics=no_coarse)
+    assert list(ev.results) == ["refined"] and "| refine | 0.200 | 1 |" in summary_markdown(ev)
     # A record whose cam_from_world is not the pose file's is reported.
     assert diag.pose_mismatches(ESTIMATES) == []
     assert diag.pose_mismatches({**ESTIMATES, "q1": GT["q1"]}) == ["q1"]
@@ -243,28 +245,28 @@ def test_evaluate_poses_api_orders_pnp_before_refined():
 def test_diagnostics_dict_form_and_errors(tmp_path):
     records = {r["name"]: {k: v for k, v in r.items() if k != "name"} for r in diagnostics_records()}
     (tmp_path / "d.json").write_text(json.dumps(records))
-    diag = evaluate_cli.load_diagnostics(tmp_path / "d.json")
+    diag = load_diagnostics(tmp_path / "d.json")
     assert sorted(diag.records) == ["q0", "q1", "q2", "q3"] and diag.has_coarse
     (tmp_path / "q.json").write_text(json.dumps({"queries": diagnostics_records()}))
-    assert sorted(evaluate_cli.load_diagnostics(tmp_path / "q.json").records) == ["q0", "q1", "q2", "q3"]
+    assert sorted(load_diagnostics(tmp_path / "q.json").records) == ["q0", "q1", "q2", "q3"]
     (tmp_path / "bad.json").write_text("{not json")
     with pytest.raises(InputError, match="not valid JSON"):
-        evaluate_cli.load_diagnostics(tmp_path / "bad.json")
+        load_diagnostics(tmp_path / "bad.json")
     (tmp_path / "shape.json").write_text(
         json.dumps([{"name": "q0", "coarse_cam_from_world": [[1, 0], [0, 1]]}])
     )
     with pytest.raises(InputError, match="4x4"):
-        evaluate_cli.load_diagnostics(tmp_path / "shape.json").coarse_estimates()
+        load_diagnostics(tmp_path / "shape.json").coarse_estimates()
     (tmp_path / "t.json").write_text(json.dumps([{"name": "q0", "timings": {"pnp": -1}}]))
     with pytest.raises(InputError, match="non-negative"):
-        evaluate_cli.load_diagnostics(tmp_path / "t.json").stage_times()
+        load_diagnostics(tmp_path / "t.json").stage_times()
     with pytest.raises(FileNotFoundError):
-        evaluate_cli.load_diagnostics(tmp_path / "none.json")
+        load_diagnostics(tmp_path / "none.json")
 
 
 def test_names_colliding_after_suffix_stripping_are_an_error():
     with pytest.raises(InputError, match="same query"):
-        evaluate_cli.normalize_names({"a.png": 1, "a.jpg": 2}, "estimates")
+        normalize_names({"a.png": 1, "a.jpg": 2}, "estimates")
 
 
 def test_eval_bad_inputs_exit_2_and_write_nothing(files, monkeypatch, capsys):

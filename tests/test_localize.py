@@ -11,9 +11,10 @@ import pytest
 from tiny_map import AVAILABLE, MISSING_REASON, QUERIES
 
 from logs import cli
+from logs.diagnostics import FORMAT as DIAGNOSTICS_FORMAT
+from logs.eval_inputs import load_diagnostics
 from logs.evaluate import pose_errors
-from logs.evaluate_cli import load_diagnostics
-from logs.localize import DIAGNOSTICS_FORMAT, LocalizeConfig, Localizer, query_frames_from_dataset
+from logs.localize import LocalizeConfig, Localizer, query_frames_from_dataset
 from logs.poses import read_poses
 
 pytestmark = pytest.mark.skipif(not AVAILABLE, reason=MISSING_REASON)

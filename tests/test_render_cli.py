@@ -7,7 +7,8 @@ import pytest
 from PIL import Image
 from synthetic_scene import HEIGHT, INTRINSICS, WIDTH, camera, make_room, write_map
 
-from logs import _core, cli, render_cli
+from logs import _core, cli
+from logs import rendering as render_cli
 from logs.datasets import load_depth
 from logs.errors import InputError
 from logs.geometry import exp_se3

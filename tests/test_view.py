@@ -26,7 +26,7 @@ from PIL import Image
 from synthetic_scene import HEIGHT, INTRINSICS, WIDTH, make_room, view_poses, write_nerfstudio_dataset
 
 from logs import _core, cli, report
-from logs.evaluate_cli import load_diagnostics, load_ground_truth
+from logs.eval_inputs import load_diagnostics, load_ground_truth
 from logs.geometry import camera_center, exp_se3, quat_to_rotmat
 from logs.mapdir import Map, MapInfo, MappingView
 from logs.poses import read_poses, write_poses

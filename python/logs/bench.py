@@ -40,7 +40,7 @@ from logs import _core
 from logs.errors import InputError
 from logs.fileio import RENDER_BYTES_PER_PIXEL, check_memory, check_output_file, write_json
 from logs.geometry import perturb, pose_to_qt
-from logs.render_cli import parse_pose
+from logs.rendering import parse_pose
 
 REFINERS = ("gauss-newton", "adam")
 REFINE_ITERATIONS = 3

@@ -3,7 +3,7 @@
 The way to reproduce a table of results (e.g. every scene of 7-Scenes and Cambridge Landmarks): each row of
 the spec is one scene with its split; the command maps it (`logs.mapping.build_map`), localizes its queries
 (`logs.localize`, the queries `logs localize --dataset` would take), evaluates them against the dataset's
-ground truth (`logs.evaluate_cli.evaluate_poses`, PnP and refined, as `logs eval` does) and adds its row to
+ground truth (`logs.eval_results.evaluate_poses`, PnP and refined, as `logs eval` does) and adds its row to
 the table. Without ``--ray`` the scenes run one after the other here; with ``--ray [ADDRESS]`` each scene is
 one Ray task (`logs.distributed.run_tasks`) with its own CPUs (the spec's ``cpus``, else its share of the
 cluster: cluster CPUs / scenes, at most one node's), in which mapping and localization run as on one machine.
@@ -60,8 +60,9 @@ from logs import distributed
 from logs.datasets import FORMATS, load_dataset, select_split
 from logs.diagnostics import DiagnosticsRecord, write_diagnostics
 from logs.errors import InputError, LogsError
+from logs.eval_inputs import Diagnostics
+from logs.eval_results import evaluate_poses
 from logs.evaluate import RECALL_THRESHOLDS
-from logs.evaluate_cli import Diagnostics, evaluate_poses
 from logs.fileio import OutputDir, read_json, read_text, write_json, write_text
 from logs.geometry import pose_from_qt, pose_to_qt
 from logs.localize import (

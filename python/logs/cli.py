@@ -1,6 +1,11 @@
 """`python -m logs <command>`: one sub-command per pipeline stage.
 
-Each command lives in its own module, which provides `add_arguments(parser)` and `run(args) -> int`.
+One convention for every command: `COMMANDS` maps it to the module of its stage, which carries the command's
+CLI itself: `add_arguments(parser)` and `run(args) -> int`, and a docstring that is the command's ``--help``
+description (``map``: `logs.mapping`, ``localize``: `logs.localize`, ``eval``: `logs.evaluation`, ``render``:
+`logs.rendering`, ``demo``: `logs.demo`, ``benchmark``: `logs.benchmark`, ``view``: the `logs.view` package,
+``bench``: `logs.bench`). There are no separate ``*_cli`` modules; what a command's CLI builds on lives in
+library modules (e.g. ``eval``: `logs.eval_inputs`, `logs.eval_results`, `logs.protocol`).
 Errors a user can cause (a bad option, `LogsError`, a missing file or any other `OSError`, running out of
 memory) print one line, ``logs <command>: error: ...``, and exit with status 2; Ctrl-C (SIGINT) exits with 130
 and SIGTERM with 143, each after one line. Nothing is left half-written because every stage writes its outputs
@@ -31,8 +36,8 @@ class Parser(argparse.ArgumentParser):
 COMMANDS: dict[str, tuple[str, str]] = {
     "map": ("logs.mapping", "posed images of a dataset -> a Gaussian-splatting map directory"),
     "localize": ("logs.localize", "map + query images -> pose file and diagnostics"),
-    "eval": ("logs.evaluate_cli", "pose file + ground truth -> metrics table, CSV, JSON, report"),
-    "render": ("logs.render_cli", "map + pose -> PNG (colour, depth or occupancy)"),
+    "eval": ("logs.evaluation", "pose file + ground truth -> metrics table, CSV, JSON, report"),
+    "render": ("logs.rendering", "map + pose -> PNG (colour, depth or occupancy)"),
     "demo": ("logs.demo", "the whole pipeline on a built-in synthetic scene"),
     "benchmark": ("logs.benchmark", "a spec of scenes and splits -> maps, poses and one table of results"),
     "view": ("logs.view", "map + poses -> 3D view in the browser (viser): splats, cameras, errors"),

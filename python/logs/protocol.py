@@ -7,6 +7,8 @@ there (no PnP, no keypoint mask), and success is an error below 0.05 units and 5
 default; `logs eval --protocol perturb --no-reinit` turns it off) the start is first re-initialised from SIFT
 features matched against renders of the map at it (`logs.reinit`), which widens the basin beyond what
 photometric descent reaches alone; the records say whether each query's re-initialisation was accepted.
+`recovery_table` runs it for every preset and refiner asked for: the table (`logs.tables.Table`) and JSON of
+`logs eval --protocol perturb`.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from logs.geometry import camera_of
 from logs.mapdir import Map
 from logs.perturb import apply_perturbation, sample_preset
 from logs.reinit import ReinitConfig, reinitialize
+from logs.tables import Table
 
 DEFAULT_REINIT = ReinitConfig()
 
@@ -107,3 +110,58 @@ def pose_recovery(
         float(np.median(seconds)),
         records,
     )
+
+
+RECOVERY_HEADER = ["preset", "refiner", "re-init", "queries", "success start", "success refined", "t < 0.05"]
+RECOVERY_HEADER += ["r < 5°", "median t (units)", "median r (°)", "median s/query"]
+
+
+def recovery_table(
+    map_dir: Path,
+    *,
+    presets: Sequence[str] = ("small", "medium"),
+    refiners: Sequence[str] = ("gauss-newton", "adam"),
+    seed: int = 0,
+    reinit: ReinitConfig | None = DEFAULT_REINIT,
+    query_names: Sequence[str] | None = None,
+) -> tuple[Table, dict[str, dict]]:
+    """`pose_recovery` for every (preset, refiner) (`logs eval --protocol perturb`): one table row each
+    (success rates, of the start and refined, and the paper's translation and rotation success rates each on
+    its own, median errors and seconds), and the same as ``{"preset/refiner": {...}}`` for JSON."""
+    rows = []
+    summary = {}
+    t_ok, r_ok = LLFF_SUCCESS_THRESHOLDS
+    for preset in presets:
+        for refiner in refiners:
+            run = pose_recovery(
+                map_dir, preset=preset, refiner=refiner, seed=seed, reinit=reinit, query_names=query_names
+            )
+            r = run.result
+            t_rate = float(np.mean([q.t_err < t_ok for q in r.records])) if r.records else 0.0
+            r_rate = float(np.mean([q.r_err < r_ok for q in r.records])) if r.records else 0.0
+            accepted = sum(bool((q.get("reinit") or {}).get("accepted")) for q in run.records)
+            rows.append(
+                [
+                    preset,
+                    refiner,
+                    "off" if reinit is None else f"{accepted}/{len(run.records)}",
+                    str(r.num_queries),
+                    f"{100 * run.success_start:.1f} %",
+                    f"{100 * run.success:.1f} %",
+                    f"{100 * t_rate:.1f} %",
+                    f"{100 * r_rate:.1f} %",
+                    f"{r.median_translation_m:.4f}",
+                    f"{r.median_rotation_deg:.3f}",
+                    f"{run.median_seconds:.2f}",
+                ]
+            )
+            summary[f"{preset}/{refiner}"] = {
+                "success": run.success,
+                "success_translation": t_rate,
+                "success_rotation": r_rate,
+                "success_start": run.success_start,
+                "reinit_accepted": None if reinit is None else accepted,
+                "median_seconds": run.median_seconds,
+                **r.to_dict(),
+            }
+    return Table(RECOVERY_HEADER, rows, align=["left"] * 3 + ["right"] * 8), summary

@@ -510,7 +510,7 @@ def write_report(
     ``results`` is one `EvalResult` (shown as "estimate") or ``{method: EvalResult}`` in column order.
     ``gaussians`` is a ``logs._core.Gaussians``; overlays need it and ``overlay_sources``.
     ``confidence_points`` (``{name, status, confidence, t_err, r_err}``, e.g.
-    `logs.evaluate_cli.Diagnostics.confidence_points`) add confidence.png and the list of uncertain queries.
+    `logs.eval_inputs.Diagnostics.confidence_points`) add confidence.png and the list of uncertain queries.
     """
     if isinstance(results, EvalResult):
         results = {"estimate": results}

@@ -176,7 +176,7 @@ def require_viser() -> None:
 
 def load_scene(inputs: ViewInputs, max_splats: int | None = None) -> tuple[object, object]:
     """(Scene, Map) of the inputs: every file is read and checked here (bad input raises `InputError`)."""
-    from logs.evaluate_cli import _map_options, load_diagnostics, load_ground_truth
+    from logs.eval_inputs import ground_truth_options, load_diagnostics, load_ground_truth
     from logs.mapdir import Map
     from logs.poses import read_poses
     from logs.view.scene import MAX_SPLATS, build_scene
@@ -192,7 +192,7 @@ def load_scene(inputs: ViewInputs, max_splats: int | None = None) -> tuple[objec
     if inputs.gt is not None:
         if inputs.query_list is not None and not Path(inputs.query_list).is_file():
             raise FileNotFoundError(f"query list not found: {inputs.query_list}")
-        options = _map_options(map_.info, argparse.Namespace(gt=inputs.gt, dataset_format=inputs.gt_format))
+        options = ground_truth_options(map_.info, inputs.gt, inputs.gt_format)
         gt = load_ground_truth(inputs.gt, inputs.gt_format, inputs.query_list, dataset_options=options)
     scene = build_scene(
         map_, poses, diagnostics, gt, max_splats=MAX_SPLATS if max_splats is None else max_splats

@@ -49,7 +49,7 @@ from logs.geometry import SH_C0, camera_center, check_pose, rotation_angle, rotm
 from logs.status import STATUS_FAILED, STATUS_OK, STATUS_UNCERTAIN
 
 if TYPE_CHECKING:
-    from logs.evaluate_cli import Diagnostics, GroundTruth
+    from logs.eval_inputs import Diagnostics, GroundTruth
     from logs.mapdir import Map
 
 MAX_SPLATS = 300_000  # Gaussians shown at most; larger maps are shown through a random subset
@@ -288,7 +288,7 @@ def splats_from_gaussians(
 
 
 def _by_name(items: Mapping[str, object] | None, what: str) -> dict:
-    from logs.evaluate_cli import normalize_names
+    from logs.eval_inputs import normalize_names
 
     return normalize_names(dict(items or {}), what)
 
@@ -343,11 +343,11 @@ def _check_bins(error_bins: Sequence[tuple[float, float]]) -> list[tuple[float, 
 
 def _map_frames(map_: Map, notes: list[str]) -> dict[str, Frame]:
     """The frames of the map's dataset by suffix-stripped name ({} with a note when it cannot be read)."""
-    from logs.evaluate_cli import _map_dataset
+    from logs.eval_inputs import map_dataset
 
     info = map_.info
     try:
-        frames = _map_dataset(info).by_name()
+        frames = map_dataset(info).by_name()
     except (OSError, LogsError) as err:
         notes.append(f"no images: the map's dataset {info.dataset_path} cannot be read ({err})")
         return {}
@@ -404,7 +404,7 @@ def build_scene(
     """The `Scene` of a map and, optionally, localized queries (see the module docstring).
 
     ``poses`` is ``{name: cam_from_world}`` (as `logs.poses.read_poses` returns), ``diagnostics`` a
-    `logs.evaluate_cli.Diagnostics` or ``{name: record}``, ``ground_truth`` a `GroundTruth` (its frames also
+    `logs.eval_inputs.Diagnostics` or ``{name: record}``, ``ground_truth`` a `GroundTruth` (its frames also
     give query images) or ``{name: cam_from_world}``. ``frames`` adds images and intrinsics by name; with
     ``dataset_images`` the map's own dataset is read for the mapping images (and query images it holds).
     ``only_seen`` leaves out the Gaussians no mapping camera sees (`seen_by`).
