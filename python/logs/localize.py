@@ -28,7 +28,7 @@ import hashlib
 import json
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -92,21 +92,11 @@ class QueryResult:
 
     def record(self) -> DiagnosticsRecord:
         """The query's diagnostics record (`logs.diagnostics`)."""
-        c = self.coarse
         coarse = None
-        if c is not None:
-            coarse = CoarseRecord(
-                status=c.status,
-                detail=c.detail,
-                cam_from_world=c.cam_from_world,
-                num_inliers=c.num_inliers,
-                num_correspondences=c.num_correspondences,
-                retrieved=c.retrieved,
-                place=c.place,
-                mode=c.mode,
-                path=c.path,
-                attempts=c.attempts,
-            )
+        if (
+            self.coarse is not None
+        ):  # a CoarseRecord keeps these fields of the CoarseResult, by the same names
+            coarse = CoarseRecord(**{f.name: getattr(self.coarse, f.name) for f in fields(CoarseRecord)})
         refinement = None
         if self.refinement is not None:
             refinement = {

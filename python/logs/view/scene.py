@@ -49,6 +49,7 @@ from logs.geometry import SH_C0, camera_center, check_pose, rotation_angle, rotm
 from logs.status import STATUS_FAILED, STATUS_OK, STATUS_UNCERTAIN
 
 if TYPE_CHECKING:
+    from logs.diagnostics import DiagnosticsRecord
     from logs.eval_inputs import Diagnostics, GroundTruth
     from logs.mapdir import Map
 
@@ -293,14 +294,8 @@ def _by_name(items: Mapping[str, object] | None, what: str) -> dict:
     return normalize_names(dict(items or {}), what)
 
 
-def _matrix(value: object, what: str) -> np.ndarray:
-    try:
-        m = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise InputError(f"{what}: not a numeric matrix") from None
-    if m.shape == (3, 4):
-        m = np.vstack([m, [0.0, 0.0, 0.0, 1.0]])
-    return check_pose(m, what)
+def _pose(value: np.ndarray | None, what: str) -> np.ndarray | None:
+    return None if value is None else check_pose(value, what)
 
 
 def bin_labels(error_bins: Sequence[tuple[float, float]]) -> list[str]:
@@ -404,8 +399,8 @@ def build_scene(
     """The `Scene` of a map and, optionally, localized queries (see the module docstring).
 
     ``poses`` is ``{name: cam_from_world}`` (as `logs.poses.read_poses` returns), ``diagnostics`` a
-    `logs.eval_inputs.Diagnostics` or ``{name: record}``, ``ground_truth`` a `GroundTruth` (its frames also
-    give query images) or ``{name: cam_from_world}``. ``frames`` adds images and intrinsics by name; with
+    `logs.eval_inputs.Diagnostics` or ``{name: record}`` (`logs.diagnostics` records or their JSON objects),
+    ``ground_truth`` a `GroundTruth` (its frames also give query images) or ``{name: cam_from_world}``. ``frames`` adds images and intrinsics by name; with
     ``dataset_images`` the map's own dataset is read for the mapping images (and query images it holds).
     ``only_seen`` leaves out the Gaussians no mapping camera sees (`seen_by`).
     """
@@ -449,11 +444,13 @@ def build_scene(
     # Queries.
     estimates = {k: check_pose(v, f"pose of {k!r}") for k, v in _by_name(poses, "poses").items()}
     if diagnostics is None:
-        records: dict[str, dict] = {}
-    elif isinstance(diagnostics, Mapping):
-        records = _by_name(diagnostics, "diagnostics")
+        records: dict[str, DiagnosticsRecord] = {}
     else:
-        records = {name: r.to_dict() for name, r in diagnostics.records.items()}
+        if isinstance(diagnostics, Mapping):
+            from logs.eval_inputs import Diagnostics
+
+            diagnostics = Diagnostics(_by_name(diagnostics, "diagnostics"))
+        records = dict(diagnostics.records)
     names = set(estimates) | set(records)
     if names:  # with nothing localized, the ground truth alone places no query
         names |= set(gt_poses)
@@ -461,26 +458,27 @@ def build_scene(
     labels = bin_labels(bins)
     queries: list[QueryView] = []
     for name in sorted(names):
-        record = records.get(name, {})
+        record = records.get(name)
         where = f"diagnostics record {name!r}"
+        said = record.status if record is not None else None
         final = estimates.get(name)
-        uncertain = record.get("status") == STATUS_UNCERTAIN
-        if final is None and (uncertain or (poses is None and record.get("status") == STATUS_OK)):
-            value = record.get("cam_from_world")
-            final = _matrix(value, f"{where}: cam_from_world") if value is not None else None
-        pnp_value = record.get("coarse_cam_from_world")
-        pnp = _matrix(pnp_value, f"{where}: coarse_cam_from_world") if pnp_value is not None else None
+        uncertain = said == STATUS_UNCERTAIN
+        if record is not None and final is None and (uncertain or (poses is None and said == STATUS_OK)):
+            final = _pose(record.cam_from_world, f"{where}: cam_from_world")
+        pnp = None
+        if record is not None and record.coarse is not None:
+            pnp = _pose(record.coarse.cam_from_world, f"{where}: coarse_cam_from_world")
         if final is not None and uncertain:
-            status, reason = STATUS_UNCERTAIN, str(record.get("reason") or "uncertain")
+            status, reason = STATUS_UNCERTAIN, (record.reason if record is not None else None) or "uncertain"
         elif final is not None:
             status, reason = STATUS_OK, None
-        elif record and record.get("status") != STATUS_OK:
-            status = STATUS_FAILED
-            reason = str(record.get("reason") or record.get("status") or "no pose")
+        elif record is not None and said != STATUS_OK:
+            status, reason = STATUS_FAILED, str(record.reason or said or "no pose")
         elif poses is not None:
             status, reason = STATUS_MISSING, "not in the pose file"
         else:
-            status, reason = STATUS_MISSING, "no pose in its diagnostics record" if record else "no record"
+            status = STATUS_MISSING
+            reason = "no pose in its diagnostics record" if record is not None else "no record"
         gt = gt_poses.get(name)
         frame = known.get(name)
         q = QueryView(
@@ -494,7 +492,7 @@ def build_scene(
             image_path=frame.image_path if frame is not None else None,
             color=NO_GT_COLOR,
             category="no ground truth" if gt_poses else "query (final pose)",
-            record=record,
+            record=record.to_dict() if record is not None else {},
         )
         if final is not None and gt is not None:
             q.t_err, q.r_err = pose_errors(final, gt)
