@@ -3,7 +3,7 @@
 The way to reproduce a table of results (e.g. every scene of 7-Scenes and Cambridge Landmarks): each row of
 the spec is one scene with its split; the command maps it (`logs.mapping.build_map`), localizes its queries
 (`logs.localize`, the queries `logs localize --dataset` would take), evaluates them against the dataset's
-ground truth (`logs.evaluate_cli.evaluate_poses`, PnP and refined, as `logs eval` does) and adds its row to
+ground truth (`logs.eval_results.evaluate_poses`, PnP and refined, as `logs eval` does) and adds its row to
 the table. Without ``--ray`` the scenes run one after the other here; with ``--ray [ADDRESS]`` each scene is
 one Ray task (`logs.distributed.run_tasks`) with its own CPUs (the spec's ``cpus``, else its share of the
 cluster: cluster CPUs / scenes, at most one node's), in which mapping and localization run as on one machine.
@@ -58,9 +58,11 @@ import numpy as np
 
 from logs import distributed
 from logs.datasets import FORMATS, load_dataset, select_split
+from logs.diagnostics import DiagnosticsRecord, write_diagnostics
 from logs.errors import InputError, LogsError
+from logs.eval_inputs import Diagnostics
+from logs.eval_results import evaluate_poses
 from logs.evaluate import RECALL_THRESHOLDS
-from logs.evaluate_cli import Diagnostics, evaluate_poses
 from logs.fileio import OutputDir, read_json, read_text, write_json, write_text
 from logs.geometry import pose_from_qt, pose_to_qt
 from logs.localize import (
@@ -68,7 +70,6 @@ from logs.localize import (
     LocalizeConfig,
     Localizer,
     check_query_inputs,
-    diagnostics_document,
     localize_all,
     query_frames_from_dataset,
 )
@@ -76,6 +77,7 @@ from logs.mapdir import Map
 from logs.mapping import DEPTH_SOURCES, FORMAT_PRESETS, PRESETS, MapConfig, build_map
 from logs.poses import write_poses
 from logs.status import STATUS_FAILED, STATUS_OK, STATUS_UNCERTAIN
+from logs.tables import Table
 
 KIND = "benchmark"
 FORMAT = "logs-benchmark"
@@ -338,7 +340,7 @@ def check_inputs(scene: Scene) -> None:
 class SceneOutcome:
     name: str
     row: dict  # the table row (also scenes/NAME.json)
-    records: list[dict] = field(default_factory=list)  # diagnostics records, in query order
+    records: list[DiagnosticsRecord] = field(default_factory=list)  # diagnostics records, in query order
     settings: dict = field(default_factory=dict)  # the localizer's settings (diagnostics header)
     poses: dict = field(default_factory=dict)  # name -> cam_from_world of the localized queries
 
@@ -406,7 +408,7 @@ def _run_scene(scene: Scene, out: Path, row: dict, resume: bool, maps_only: bool
             raise InputError(f"scene {scene.name!r}: nerf_units needs a dataset with a NeRF scale (LLFF)")
         scale = float(dataset.extra["nerf_scale"])
     evaluation = evaluate_poses(
-        estimates, truth, diagnostics=Diagnostics({r["name"]: r for r in records}), scale=scale
+        estimates, truth, diagnostics=Diagnostics({r.name: r for r in records}), scale=scale
     )
     methods = {"PnP": evaluation.results.get("PnP")}
     if localizer.config.refine:
@@ -487,12 +489,12 @@ def _cell(key: str, value: object, row: dict) -> str:
 
 def markdown(rows: list[dict], recalls: list[str]) -> str:
     cols = table_columns(recalls)
-    lines = ["| " + " | ".join(h for _, h in cols) + " |", "|---|" + "---:|" * (len(cols) - 1)]
+    cells = []
     for row in rows:
         values = table_values(row, recalls)
-        lines.append("| " + " | ".join(_cell(k, values[k], row) for k, _ in cols) + " |")
+        cells.append([_cell(k, values[k], row) for k, _ in cols])
     errors = [f"- {r['name']}: {r['error']}" for r in rows if "error" in r]
-    text = "\n".join(lines) + "\n"
+    text = Table([h for _, h in cols], cells).markdown()
     if errors:
         text += "\nerrors:\n" + "\n".join(errors) + "\n"
     return text
@@ -576,10 +578,7 @@ def run(args: argparse.Namespace) -> int:
         rows[outcome.name] = outcome.row
         if outcome.records:
             write_poses(out / "poses" / f"{outcome.name}.txt", outcome.poses)
-            write_json(
-                out / "diagnostics" / f"{outcome.name}.json",
-                diagnostics_document(outcome.settings, outcome.records),
-            )
+            write_diagnostics(out / "diagnostics" / f"{outcome.name}.json", outcome.settings, outcome.records)
         write_json(out / "scenes" / f"{outcome.name}.json", outcome.row)
         write_tables(out, spec, [rows[n] for n in order if n in rows])
         status = f"error: {outcome.row['error']}" if "error" in outcome.row else "done"
