@@ -7,8 +7,7 @@ import pytest
 from PIL import Image
 from synthetic_scene import HEIGHT, INTRINSICS, WIDTH, camera, make_room, write_map
 
-from logs import _core, cli
-from logs import rendering as render_cli
+from logs import _core, cli, rendering
 from logs.datasets import load_depth
 from logs.errors import InputError
 from logs.geometry import exp_se3
@@ -40,7 +39,7 @@ def test_color_matches_the_core_render(map_dir, tmp_path, monkeypatch):
     image = read_png(out)
     assert image.shape == (HEIGHT, WIDTH, 3) and image.dtype == np.uint8
     expected = _core.render(_core.Gaussians.load(map_dir / "gaussians.ply"), camera(), np.eye(4)).color
-    np.testing.assert_array_equal(image, render_cli.color_to_uint8(expected))
+    np.testing.assert_array_equal(image, rendering.color_to_uint8(expected))
     assert not list(tmp_path.glob(".*.tmp"))
 
 
@@ -147,9 +146,9 @@ def test_missing_map_exits_2(tmp_path, monkeypatch, capsys):
 
 
 def test_helpers():
-    assert render_cli.parse_pose("2 0 0 0 1 2 3")[:3, 3].tolist() == [1.0, 2.0, 3.0]  # quaternion normalised
+    assert rendering.parse_pose("2 0 0 0 1 2 3")[:3, 3].tolist() == [1.0, 2.0, 3.0]  # quaternion normalised
     with pytest.raises(InputError, match="positive"):
-        render_cli.parse_intrinsics("0 1 1 1", "4x4")
-    depth = render_cli.expected_depth(np.array([[1.0, 0.2]]), np.array([[0.5, 0.1]]))
+        rendering.parse_intrinsics("0 1 1 1", "4x4")
+    depth = rendering.expected_depth(np.array([[1.0, 0.2]]), np.array([[0.5, 0.1]]))
     assert depth.tolist() == [[2.0, 0.0]]
-    assert render_cli.depth_to_uint16_mm(np.array([[0.0012, 100.0, -1.0]])).tolist() == [[1, 65534, 0]]
+    assert rendering.depth_to_uint16_mm(np.array([[0.0012, 100.0, -1.0]])).tolist() == [[1, 65534, 0]]
