@@ -59,6 +59,12 @@ def main() -> None:
         default="",
         help="comma-separated weights of the depth residual to try with --depth (default: the preset's only)",
     )
+    parser.add_argument(
+        "--refine-variant",
+        action="append",
+        default=[],
+        help="NAME:key=value,... another RGB refinement with these RefineOptions settings (repeatable)",
+    )
     parser.add_argument("--no-align", action="store_true", help="report the map-frame poses too")
     parser.add_argument("--limit", type=int)
     parser.add_argument("--json", type=Path)
@@ -76,6 +82,17 @@ def main() -> None:
                     coarse_name,
                     LocalizeConfig(refiner=refiner, use_depth=True, coarse=coarse),
                 )
+            for text in args.refine_variant:
+                name, _, settings = text.partition(":")
+                kv = dict(item.split("=") for item in filter(None, settings.split(",")))
+                options = _core.RefineOptions(
+                    optimizer=refiner, **{k: int(v) if v.isdigit() else float(v) for k, v in kv.items()}
+                )
+                variants[f"{label} RGB {name}{tag}"] = (
+                    coarse_name,
+                    LocalizeConfig(refiner=refiner, coarse=coarse, refine_options=options),
+                )
+            if args.depth:
                 for weight in filter(None, args.lambda_geo.split(",")):
                     options = _core.RefineOptions(optimizer=refiner, lambda_geo=float(weight))
                     variants[f"{label} RGB-D λ{weight}{tag}"] = (
