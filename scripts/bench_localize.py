@@ -31,10 +31,9 @@ COARSE = {
     "default": CoarseConfig(),
     # The global-descriptor path on every map (what small maps used before the exhaustive ranking).
     "retrieval": replace(CoarseConfig(), exhaustive_max_images=0),
-    # SIFT on the query at its own resolution (COLMAP's default doubles it first: 4x the pixels).
-    "octave0": replace(CoarseConfig(), sift=SiftConfig(first_octave=0)),
-    # ... and without the second opinion (a PnP the confidence model gives no weight).
-    "octave0-single": replace(CoarseConfig(), sift=SiftConfig(first_octave=0), second_opinion=False),
+    # The coarse stage before 2026-12-18: COLMAP's default SIFT (the query doubled first: 4x the pixels) and
+    # the second opinion.
+    "octave-1": replace(CoarseConfig(), sift=SiftConfig(), second_opinion=True),
 }
 REFINERS = {"gauss-newton": "GN", "adam": "Adam"}
 

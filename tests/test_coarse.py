@@ -80,8 +80,13 @@ def test_when_no_place_gives_a_pose_the_images_are_tried_one_by_one(setup, monke
     monkeypatch.setattr(CoarseLocalizer, "_try_place", places_fail)
     result = CoarseLocalizer.load(map_dir).localize_frame(queries[0])
     assert result.ok and result.path == "image 1", result.attempts
-    # The search stops at the first image that gives a pose; the second opinion is tried after it.
-    assert [a["try"] for a in result.attempts] == ["place 1", "image 1", "second opinion"]
+    # The search stops at the first image that gives a pose (no second opinion by default).
+    assert [a["try"] for a in result.attempts] == ["place 1", "image 1"]
+    checked = CoarseLocalizer.load(map_dir, replace(CoarseConfig(), second_opinion=True)).localize_frame(
+        queries[0]
+    )
+    assert [a["try"] for a in checked.attempts] == ["place 1", "image 1", "second opinion"]
+    assert checked.second_opinion is not None and result.second_opinion is None
     assert result.attempts[0]["reason"] == "pnp_failed" and result.attempts[1]["reason"] is None
     assert result.place == [result.retrieved[0]]
     assert pose_errors(result.cam_from_world, queries[0].cam_from_world)[0] < 0.1

@@ -21,9 +21,9 @@ Contract of `CoarseLocalizer.localize(image, intrinsics)`:
 4. **Fallbacks**: when no place gives a pose, the ranked (or retrieved) images are tried one by one, in rank
    order, and the first that gives a pose is taken. ``path`` says which attempt gave the pose
    (``"place 1"``, ``"place 2"``, ``"image 3"`` = the third-ranked image alone) and ``attempts`` lists every try.
-   A **second opinion** (``second_opinion``) is then solved from the ranked images without the winner's leading
-   image, so a pose that only one image supports can be told from one that several agree on
-   (`logs.confidence`).
+   With ``second_opinion`` (off by default) a second pose is then solved from the ranked images without the
+   winner's leading image, so a pose that only one image supports can be told from one that several agree on
+   (`logs.confidence` records how far apart they are).
 5. Inliers are the correspondences that lie in front of the camera and reproject within ``ransac_max_error``
    px under the refined pose (recounted after refinement, so every reported inlier satisfies this). A pose
    needs at least ``min_inliers`` inliers.
@@ -71,13 +71,17 @@ _REASON_RANK = {REASON_NO_MATCHES: 0, REASON_TOO_FEW_2D3D: 1, REASON_PNP_FAILED:
 class CoarseConfig:
     """Settings of the coarse localizer."""
 
-    sift: SiftConfig = field(default_factory=SiftConfig)
+    # The query's SIFT at its own resolution (COLMAP's default first octave -1 doubles the image first: 4x the
+    # pixels). Chosen on the validation queries of redkitchen (scripts/bench_localize.py, docs/benchmarks.md):
+    # SIFT 0.27 -> 0.08 s per 640x480 query, matching 4x faster, PnP as accurate or better on the 10- and
+    # 50-frame maps. The map's own features keep the default (`logs.sfm`).
+    sift: SiftConfig = field(default_factory=lambda: SiftConfig(first_octave=0))
     top_k: int = 5  # retrieved (or best-ranked) mapping images (paper: 5-13)
     # Maps with at most this many images match the query against all of them (few-shot); larger ones retrieve.
     exhaustive_max_images: int = 30
-    second_opinion: bool = (
-        True  # also solve PnP without the winner's leading image (a check for `confidence`)
-    )
+    # Also solve PnP without the winner's leading image: a check the confidence model was offered and gave no
+    # weight (docs/benchmarks.md), so it is off by default; the evidence records it when on.
+    second_opinion: bool = False
     min_covisible_points: int = 1  # shared 3D points that link two retrieved images into one place
     ratio: float = 0.8  # ratio test on descriptor angles
     match_triangulated_only: bool = False  # match only mapping keypoints with a 3D point (faster)

@@ -7,7 +7,7 @@ truth):
   holding an inlier: a pose held by one corner is weak);
 - agreement: how far refinement moved the PnP pose, and how far the second opinion of the coarse stage (PnP
   from the ranked images without the winner's leading one, `CoarseResult.second_opinion`) lies from the final
-  pose (infinite when there is none);
+  pose (infinite when there is none: the second opinion is off by default, its weight in the model is 0);
 - photometric fit at the final pose (map frame): zero-mean normalised cross-correlation of the query's and the
   render's grey gradients where the map is opaque (`photometric_fit`: edges line up only near the right pose),
   and the opaque fraction of the image;

@@ -5,7 +5,7 @@
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use logs_core::grad::{backward, backward_pose, ImageCotangents};
-use logs_core::render::{render, RenderSettings};
+use logs_core::render::{project, rasterize, render, tiles, RenderSettings};
 use logs_core::rng::Rng;
 use logs_core::se3::Pose;
 use logs_core::synthetic::{frustum_scene, room_scene};
@@ -14,13 +14,17 @@ use logs_core::{Camera, Gaussians};
 /// "room": 100k flat, mostly opaque Gaussians on the walls of a textured room — what a trained indoor map
 /// looks like (compositing stops after a few dozen splats). "frustum": 100k Gaussians filling the view
 /// frustum at depths 2–6 ([`frustum_scene`], fx = 499.2, the scene of issue 13) — deep overlap, compositing
-/// stops after a few hundred splats.
+/// stops after a few hundred splats. "room-part": the room's walls seen by a camera 2.5× wider (about 6 in 7
+/// Gaussians outside the view), rendered by the room's camera — a map of which one view sees a part, where
+/// culling what is outside the image matters.
 fn scenes() -> Vec<(&'static str, Gaussians, Camera, Pose)> {
     let pose = Pose::identity();
     let room_camera = Camera::new(525.0, 525.0, 320.0, 240.0, 640, 480).unwrap();
+    let wide_camera = Camera::new(210.0, 210.0, 320.0, 240.0, 640, 480).unwrap();
     let frustum_camera = Camera::new(499.2, 499.2, 320.0, 240.0, 640, 480).unwrap();
     vec![
         ("room", room_scene(42, 100_000, 3, &room_camera, &pose), room_camera, pose),
+        ("room-part", room_scene(42, 100_000, 3, &wide_camera, &pose), room_camera, pose),
         ("frustum", frustum_scene(42, 100_000, 3, &frustum_camera, &pose), frustum_camera, pose),
     ]
 }
@@ -49,6 +53,14 @@ fn bench_scene(c: &mut Criterion, name: &str, g: &Gaussians, camera: &Camera, po
     let mut group = c.benchmark_group(format!("{name}_100k_640x480_sh3"));
     group.sample_size(20);
     group.bench_function("forward", |b| b.iter(|| render(g, &camera, &pose, &settings)));
+    // The forward pass's stages: projection, binning into tiles, rasterization.
+    let splats = project::project(g, &camera, &pose, &settings);
+    let bins = tiles::bin(&splats, &camera);
+    group.bench_function("forward_project", |b| b.iter(|| project::project(g, &camera, &pose, &settings)));
+    group.bench_function("forward_bin", |b| b.iter(|| tiles::bin(&splats, &camera)));
+    group.bench_function("forward_rasterize", |b| {
+        b.iter(|| rasterize::rasterize(&splats, &bins, &camera, settings.background))
+    });
     group.bench_function("backward_full", |b| b.iter(|| backward(g, &state, &cot).unwrap()));
     group.bench_function("backward_pose_only", |b| b.iter(|| backward_pose(g, &state, &cot).unwrap()));
     group.bench_function("forward_plus_backward_full", |b| {

@@ -66,7 +66,10 @@ pub struct GaussNewtonOptions {
 
 impl Default for GaussNewtonOptions {
     fn default() -> Self {
-        Self { initial_damping: 1e-4, min_step: 1e-6, min_relative_decrease: 1e-4, max_rejections: 4 }
+        // Stopping at a 0.1 mm / 0.006° step or a 0.1 % decrease: redkitchen validation queries (10- and
+        // 50-frame maps, scripts/bench_localize.py) kept their accuracy (medians within 0.04 cm / 0.03°) with
+        // 14-18 -> 9-10 iterations; the tighter 1e-6 / 1e-4 only polished below the map's own error.
+        Self { initial_damping: 1e-4, min_step: 1e-4, min_relative_decrease: 1e-3, max_rejections: 4 }
     }
 }
 
