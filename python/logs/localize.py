@@ -24,10 +24,11 @@ Every query image is read and checked before the first query runs.
 from __future__ import annotations
 
 import argparse
+import ctypes
 import hashlib
 import json
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
@@ -115,6 +116,27 @@ class QueryResult:
         )
 
 
+def _glibc_malloc_trim() -> Callable[[int], int] | None:
+    try:
+        return ctypes.CDLL(None).malloc_trim  # type: ignore[no-any-return]
+    except (AttributeError, OSError):  # not glibc (musl, macOS, Windows): nothing to call
+        return None
+
+
+_MALLOC_TRIM = _glibc_malloc_trim()
+
+
+def return_freed_memory() -> None:
+    """Give the memory freed by a query back to the system (glibc's ``malloc_trim``; elsewhere nothing).
+
+    A query frees what it allocated (the renders, the Jacobians, SIFT's scale space), but glibc keeps freed
+    blocks of its worker threads' arenas mapped: without this a batch's resident memory grew by about 2.5 MB
+    per query (redkitchen, 50-frame map: 558 MB peak over 50 queries, 360 MB with it, and no slower).
+    """
+    if _MALLOC_TRIM is not None:
+        _MALLOC_TRIM(0)
+
+
 class Localizer:
     """Localizes query images against one map directory (loads it once)."""
 
@@ -165,6 +187,12 @@ class Localizer:
 
     def localize_frame(self, frame: Frame) -> QueryResult:
         """Coarse pose, then refinement, of one query frame (its own pose, if any, is not used)."""
+        try:
+            return self._localize_frame(frame)
+        finally:
+            return_freed_memory()
+
+    def _localize_frame(self, frame: Frame) -> QueryResult:
         start = time.perf_counter()
         coarse = self.coarse.localize(read_grey(frame.image_path), frame.intrinsics)
         timings = {f"coarse_{k}": v for k, v in coarse.timings.items()}
