@@ -160,7 +160,9 @@ def test_a_worker_killed_mid_run_has_its_query_retried_and_every_query_is_writte
     stats, document = run_batch(world4, tmp_path, worker, RayOptions(workers=2, files="shared"))
     assert marker.exists(), "the victim query never ran"
     assert stats.replaced_workers == 1 and stats.retried_queries == 1 and stats.queries == len(QUERIES)
-    assert stats.duplicates == 0 and stats.threads == [1, 1, 1]  # two workers, then the replacement
+    # Two workers, then the replacement — which reports in only if it has loaded the map before the surviving
+    # worker finished the other queries (a query takes well under the map's load time now).
+    assert stats.duplicates == 0 and stats.threads in ([1, 1], [1, 1, 1])
     assert_same_as_single(single, read_poses(tmp_path / "poses.txt"), document)
 
 
