@@ -306,15 +306,33 @@ fn surely_outside(
     let tx = (p_cam.x / z).clamp(-view.lim_x.0, view.lim_x.1);
     let ty = (p_cam.y / z).clamp(-view.lim_y.0, view.lim_y.1);
     let (jx, jy) = (view.fx / z, view.fy / z);
-    let level = 2.0 * (opacity / ALPHA_MIN).ln();
+    let level = box_level(opacity);
     let half_width = |j: f32, t: f32| {
         let var = j * j * (1.0 + t * t) * var_max + COV2D_DILATION as f32;
-        ((level * var).sqrt() * 1.0001 + 0.01) * (1.0 + OUTSIDE_MARGIN) + OUTSIDE_SLACK_PX
+        box_half_width(level, var) * (1.0 + OUTSIDE_MARGIN) + OUTSIDE_SLACK_PX
     };
-    let (ex, ey) = (half_width(jx, tx), half_width(jy, ty));
-    let (mx, my) = (view.fx * p_cam.x / z + view.cx, view.fy * p_cam.y / z + view.cy);
+    let mean = [view.fx * p_cam.x / z + view.cx, view.fy * p_cam.y / z + view.cy];
+    box_misses_image(mean, [half_width(jx, tx), half_width(jy, ty)], camera)
+}
+
+/// The level of `dᵀ Σ'⁻¹ d` where `opacity·G = 1/255`: the edge of a splat's bounding box.
+#[inline(always)]
+fn box_level(opacity: f32) -> f32 {
+    2.0 * (opacity / ALPHA_MIN).ln()
+}
+
+/// Half-width of the bounding box along an axis of screen variance `variance`, with a hair of margin for
+/// rounding.
+#[inline(always)]
+fn box_half_width(level: f32, variance: f32) -> f32 {
+    (level * variance).sqrt() * 1.0001 + 0.01
+}
+
+/// Whether the box `mean ± half` misses the image. NaN (a degenerate Gaussian) compares false: a miss.
+#[inline(always)]
+fn box_misses_image(mean: [f32; 2], half: [f32; 2], camera: &Camera) -> bool {
+    let ([mx, my], [ex, ey]) = (mean, half);
     let (w, h) = (camera.width as f32, camera.height as f32);
-    // NaN (a degenerate Gaussian) compares false: outside, as `splat` decides too.
     !(mx + ex >= 0.0 && mx - ex <= w && my + ey >= 0.0 && my - ey <= h)
 }
 
@@ -339,13 +357,11 @@ fn splat_projected(
     let Some(it) = intermediates::<f32>(gaussians, i, view, settings) else {
         return Splat::default();
     };
-    // Ellipse bounding box at the level set where opacity·G = 1/255, with a hair of margin for rounding.
-    let level = 2.0 * (it.opacity / ALPHA_MIN).ln();
-    let ex = (level * it.cov2d[(0, 0)]).sqrt() * 1.0001 + 0.01;
-    let ey = (level * it.cov2d[(1, 1)]).sqrt() * 1.0001 + 0.01;
+    // Ellipse bounding box at the level set where opacity·G = 1/255.
+    let level = box_level(it.opacity);
+    let (ex, ey) = (box_half_width(level, it.cov2d[(0, 0)]), box_half_width(level, it.cov2d[(1, 1)]));
     let [mx, my] = it.mean2d;
-    let (w, h) = (camera.width as f32, camera.height as f32);
-    if !(mx + ex >= 0.0 && mx - ex <= w && my + ey >= 0.0 && my - ey <= h) {
+    if box_misses_image(it.mean2d, [ex, ey], camera) {
         return Splat::default();
     }
     let tiles_x = camera.width.div_ceil(TILE);
