@@ -108,21 +108,19 @@ class _Fields:
             return value
         raise self._fail(key, "an object or null")
 
-    def strings(self, key: str) -> list[str]:
+    def _list_of(self, key: str, kind: type, expected: str) -> list:
         value = self.data.get(key)
         if value is None:
             return []
-        if isinstance(value, list) and all(isinstance(v, str) for v in value):
+        if isinstance(value, list) and all(isinstance(v, kind) for v in value):
             return list(value)
-        raise self._fail(key, "a list of strings")
+        raise self._fail(key, expected)
+
+    def strings(self, key: str) -> list[str]:
+        return self._list_of(key, str, "a list of strings")
 
     def objects(self, key: str) -> list[dict]:
-        value = self.data.get(key)
-        if value is None:
-            return []
-        if isinstance(value, list) and all(isinstance(v, dict) for v in value):
-            return list(value)
-        raise self._fail(key, "a list of objects")
+        return self._list_of(key, dict, "a list of objects")
 
     def matrix(self, key: str) -> np.ndarray | None:
         """A 4x4 float64 pose (a 3x4 one gets the row [0, 0, 0, 1]), or None."""

@@ -76,7 +76,7 @@ from logs.eval_results import (
 )
 from logs.evaluate import LLFF_SUCCESS_THRESHOLDS
 from logs.fileio import check_distinct, check_output_file, is_inside, write_json, write_text
-from logs.mapdir import Map, MapInfo
+from logs.mapdir import Map
 from logs.options import non_negative_int, positive_float
 from logs.poses import read_poses
 from logs.report import report_output
@@ -209,7 +209,8 @@ def run(args: argparse.Namespace) -> int:
     if args.map is not None and args.report is None:
         print("logs eval: note: --map is only used for the --report overlays", file=sys.stderr)
 
-    map_info = Map.load(args.map).info if args.map is not None else None
+    loaded_map = Map.load(args.map) if args.map is not None else None  # read once: --report renders it
+    map_info = loaded_map.info if loaded_map is not None else None
 
     gt = load_ground_truth(
         args.gt,
@@ -275,7 +276,7 @@ def run(args: argparse.Namespace) -> int:
     if args.csv is not None:
         write_text(args.csv, csv_text)
     if args.report is not None:
-        _write_report(args, evaluation, summary, summary_json, csv_text, gt, map_info)
+        _write_report(args, evaluation, summary, summary_json, csv_text, gt, loaded_map)
     return 0
 
 
@@ -286,7 +287,7 @@ def _write_report(
     summary_json: str,
     csv_text: str,
     gt: GroundTruth,
-    map_info: MapInfo | None,
+    loaded_map: Map | None,
 ) -> None:
     from logs import report
     from logs.view import view_spec
@@ -296,13 +297,13 @@ def _write_report(
     sources: dict[str, report.OverlaySource] = {}
     notes: list[str] = []
     if args.overlays > 0:
-        if args.map is None:
+        if loaded_map is None:
             notes.append("no overlays: pass --map MAP_DIR to render the map at the estimated poses")
         else:
             frames = gt.frames
-            if not frames and map_info is not None:
+            if not frames:
                 try:
-                    frames = normalize_names(map_dataset(map_info).by_name(), "map dataset")
+                    frames = normalize_names(map_dataset(loaded_map.info).by_name(), "map dataset")
                 except (OSError, InputError) as err:
                     notes.append(f"no overlays: cannot read the map's dataset for the query images ({err})")
             estimates = evaluation.estimates
@@ -311,7 +312,7 @@ def _write_report(
                 if pose is not None and name in gt.poses:
                     sources[name] = report.OverlaySource(frame.image_path, frame.intrinsics, pose)
             if sources:
-                gaussians = Map.load(args.map).gaussians
+                gaussians = loaded_map.gaussians
     files = report.write_report(
         args.report,
         evaluation.results,

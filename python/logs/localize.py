@@ -94,9 +94,8 @@ class QueryResult:
     def record(self) -> DiagnosticsRecord:
         """The query's diagnostics record (`logs.diagnostics`)."""
         coarse = None
-        if (
-            self.coarse is not None
-        ):  # a CoarseRecord keeps these fields of the CoarseResult, by the same names
+        if self.coarse is not None:
+            # A CoarseRecord keeps these fields of the CoarseResult, by the same names.
             coarse = CoarseRecord(**{f.name: getattr(self.coarse, f.name) for f in fields(CoarseRecord)})
         refinement = None
         if self.refinement is not None:
