@@ -76,6 +76,12 @@ def report(rows: list[dict], conf: np.ndarray, threshold: float, label: str) -> 
     )
 
 
+def confidences(rows: list[dict], weights: np.ndarray, bias: float) -> np.ndarray:
+    """The logistic model's confidence of each row."""
+    xs = np.array([r["x"] for r in rows])
+    return 1.0 / (1.0 + np.exp(-(xs @ weights + bias)))
+
+
 def shipped(rows: list[dict]) -> None:
     """The shipped model's flag on every half of every file."""
     weights = np.array(WEIGHTS)
@@ -83,8 +89,7 @@ def shipped(rows: list[dict]) -> None:
         for half in ("validation", "report", "extra", "mirrored"):
             sel = [r for r in rows if r["file"] == name and r["half"] == half]
             if sel:
-                conf = 1.0 / (1.0 + np.exp(-(np.array([r["x"] for r in sel]) @ weights + BIAS)))
-                report(sel, conf, DEFAULT_MIN_CONFIDENCE, f"{name}, {half}")
+                report(sel, confidences(sel, weights, BIAS), DEFAULT_MIN_CONFIDENCE, f"{name}, {half}")
 
 
 def main() -> None:
@@ -119,22 +124,18 @@ def main() -> None:
     print("WEIGHTS =", [round(float(v), 4) for v in weights])
     print("BIAS =", round(float(bias), 4))
 
-    def confidence(sel: list[dict]) -> np.ndarray:
-        xs = np.array([r["x"] for r in sel])
-        return 1.0 / (1.0 + np.exp(-(xs @ weights + bias)))
-
-    conf_fit = confidence(fit_rows)
+    conf_fit = confidences(fit_rows, weights, bias)
     gross = np.array([r["gross"] for r in fit_rows])
     # The lowest threshold above every gross error of the fit data (with a margin), at least 0.5.
     threshold = max(0.5, float(conf_fit[gross].max()) + 0.02) if gross.any() else 0.5
     print(f"threshold = {threshold:.3f}")
     report(fit_rows, conf_fit, threshold, "fit (validation + extra + mirrored)")
     if report_rows:
-        report(report_rows, confidence(report_rows), threshold, "report half")
+        report(report_rows, confidences(report_rows, weights, bias), threshold, "report half")
     for name in sorted({r["file"] for r in rows}):
         sel = [r for r in report_rows if r["file"] == name]
         if sel:
-            report(sel, confidence(sel), threshold, f"report half, {name}")
+            report(sel, confidences(sel, weights, bias), threshold, f"report half, {name}")
 
 
 if __name__ == "__main__":
