@@ -81,25 +81,25 @@ def main() -> None:
                     coarse_name,
                     LocalizeConfig(refiner=refiner, use_depth=True, coarse=coarse),
                 )
+            # Further refinements from the same PnP pose, each with some RefineOptions settings changed.
+            changed: list[tuple[str, bool, dict]] = []
             for text in args.refine_variant:
                 name, _, settings = text.partition(":")
                 kv = dict(item.split("=") for item in filter(None, settings.split(",")))
-                options = _core.RefineOptions(
-                    optimizer=refiner, **{k: int(v) if v.isdigit() else float(v) for k, v in kv.items()}
-                )
-                variants[f"{label} RGB {name}{tag}"] = (
-                    coarse_name,
-                    LocalizeConfig(refiner=refiner, coarse=coarse, refine_options=options),
+                changed.append(
+                    (f"RGB {name}", False, {k: int(v) if v.isdigit() else float(v) for k, v in kv.items()})
                 )
             if args.depth:
                 for weight in filter(None, args.lambda_geo.split(",")):
-                    options = _core.RefineOptions(optimizer=refiner, lambda_geo=float(weight))
-                    variants[f"{label} RGB-D λ{weight}{tag}"] = (
-                        coarse_name,
-                        LocalizeConfig(
-                            refiner=refiner, use_depth=True, coarse=coarse, refine_options=options
-                        ),
-                    )
+                    changed.append((f"RGB-D λ{weight}", True, {"lambda_geo": float(weight)}))
+            for name, use_depth, settings in changed:
+                options = _core.RefineOptions(optimizer=refiner, **settings)
+                variants[f"{label} {name}{tag}"] = (
+                    coarse_name,
+                    LocalizeConfig(
+                        refiner=refiner, use_depth=use_depth, coarse=coarse, refine_options=options
+                    ),
+                )
     localizers = {name: Localizer(args.map_dir, cfg) for name, (_, cfg) in variants.items()}
     base = next(iter(localizers.values()))
     frames = query_frames_from_dataset(
