@@ -12,7 +12,7 @@ use std::time::Instant;
 
 use logs_core::refine::{Level, Objective, Query, RefineOptions};
 use logs_core::render::{project, rasterize, render, tiles, RenderSettings};
-use logs_core::{Camera, Pose};
+use logs_core::{jacobian, Camera, Pose};
 use nalgebra::{Matrix3, Vector3};
 
 const RUNS: usize = 20;
@@ -74,8 +74,13 @@ fn run() -> Result<(), String> {
     let evaluation = objective.evaluate(&g, &pose, 0.0, 0.0);
     let evaluate_ms = mean_ms(|| objective.evaluate(&g, &pose, 0.0, 0.0));
     let normal_ms = mean_ms(|| objective.normal_equations(&g, &evaluation).map(|ne| ne.h));
+    // The per-pixel Jacobians alone (the normal equations minus their reduction).
+    let jacobians_ms =
+        mean_ms(|| jacobian::for_each_tile(&g, &evaluation.state, Some(&objective.mask), false, |tj| tj.color[0][0]));
+    let tangents_ms = mean_ms(|| jacobian::splat_tangents(&g, &evaluation.state).map(|t| t.len()));
     println!(
-        "Gauss-Newton, {} masked pixels: render and cost {evaluate_ms:.2} ms, normal equations {normal_ms:.2} ms",
+        "Gauss-Newton, {} masked pixels: render and cost {evaluate_ms:.2} ms, normal equations {normal_ms:.2} ms \
+         (of which the per-pixel Jacobians {jacobians_ms:.2} ms, their per-splat tangents {tangents_ms:.2} ms)",
         objective.count
     );
     Ok(())

@@ -47,6 +47,18 @@ pub fn exp_neg_x8(x: f32x8) -> f32x8 {
     wide::bytemuck::cast(e_bits + (n_bits << 23u32))
 }
 
+/// `a·b + c` on 8 lanes: one fused multiply-add where the build targets FMA (`-C target-cpu=native` on
+/// current x86-64), a multiply and an add elsewhere (`wide` would otherwise call libm per lane). For the
+/// loops whose results are not required to be bit-identical to a scalar twin.
+#[inline(always)]
+pub fn mul_add_x8(a: f32x8, b: f32x8, c: f32x8) -> f32x8 {
+    if cfg!(target_feature = "fma") {
+        a.mul_add(b, c)
+    } else {
+        a * b + c
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -31,23 +31,24 @@
 //! eight-lane groups (`wide::f32x8`, pixels across lanes), so the work follows the masked pixels; each pixel
 //! carries its 31 tangent accumulators (`T`, 6 of `dT`, 18 of `dC`, 6 of `dD`, contiguous per group), updated
 //! for all six tangent components per splat (the colour's rotation tangents are zero by construction and skipped; the depth
-//! accumulators only when asked for). No fused multiply-add: `wide` falls back to a libm call per lane without
-//! the FMA target feature, and portable builds lack it.
+//! accumulators only when asked for), with fused multiply-adds where the build targets FMA
+//! ([`crate::fastmath::mul_add_x8`]). Tangents are computed only for the splats some differentiated pixel
+//! composites (a masked query and the early stop leave many visible ones out).
 //! A splat is applied to a group only where the forward pass composited it: lanes on the rows of its bounding
 //! box (the forward's row restriction), up to each pixel's last contributor; groups outside its bounding box,
 //! or where it counts in no lane, are skipped. Pixels outside the mask get zero Jacobians. [`for_each_tile`] hands
 //! each tile's Jacobians to a closure (the Gauss-Newton normal equations are reduced there, per tile, without
 //! storing full-image Jacobians) and returns the results in tile order; [`pose_jacobians`] assembles images.
 
-use nalgebra::{Matrix2, Matrix2x3, Matrix3, Vector3};
+use nalgebra::{Matrix2, Matrix2x3, Matrix3x2, Vector3};
 use rayon::prelude::*;
 use wide::f32x8;
 
+use crate::fastmath::mul_add_x8 as fma;
 use crate::gaussians::Gaussians;
 use crate::render::project::{intermediates, View, ALPHA_MAX, TILE};
 use crate::render::rasterize::{splat_alpha_x8, splat_rows, TILE_PIXELS, TILE_VECS};
 use crate::render::RenderState;
-use crate::se3::skew;
 use crate::sh;
 use crate::{input_error, Result};
 
@@ -77,6 +78,9 @@ fn gaussian_tangents(gaussians: &Gaussians, i: usize, view: &View<f32>, state: &
     let sigma = it.cov_cam;
     let jac = it.jac;
 
+    // Shared by every component: Σ Jᵀ, and for the rotations the rows of J.
+    let sigma_jt: Matrix3x2<f32> = sigma * jac.transpose();
+    let (j0, j1) = (jac.row(0).transpose(), jac.row(1).transpose());
     for m in 0..6 {
         let e = Vector3::from_fn(|r, _| if r == m % 3 { 1.0f32 } else { 0.0 });
         // ∂p/∂ρ_m = e_m, ∂p/∂φ_m = −[p]× e_m = e_m × p.
@@ -96,13 +100,14 @@ fn gaussian_tangents(gaussians: &Gaussians, i: usize, view: &View<f32>, state: &
             -fy * dp.z / z2,
             -fy * (dty / z - ty * dp.z / z2),
         );
-        let half = d_jac * sigma * jac.transpose();
-        let mut d_cov2d: Matrix2<f32> = half + half.transpose();
+        // dΣ' = dJ Σ Jᵀ + (dJ Σ Jᵀ)ᵀ, and for a rotation J dΣ Jᵀ with dΣ = KΣ − ΣK (K = [e]×), which is
+        // A + Aᵀ for A = (J K)(Σ Jᵀ) (K is antisymmetric); row r of J K is j_rᵀ K = (j_r × e)ᵀ.
+        let mut half = d_jac * sigma_jt;
         if m >= 3 {
-            let k = skew(&e.map(|v| v as f64)).map(|v| v as f32);
-            let d_sigma: Matrix3<f32> = k * sigma - sigma * k;
-            d_cov2d += jac * d_sigma * jac.transpose();
+            let jk = Matrix2x3::from_rows(&[j0.cross(&e).transpose(), j1.cross(&e).transpose()]);
+            half += jk * sigma_jt;
         }
+        let d_cov2d: Matrix2<f32> = half + half.transpose();
         let d_conic = -(it.conic * d_cov2d * it.conic);
         out.conic[0][m] = d_conic[(0, 0)];
         out.conic[1][m] = d_conic[(0, 1)];
@@ -138,18 +143,70 @@ fn gaussian_tangents(gaussians: &Gaussians, i: usize, view: &View<f32>, state: &
 /// Per-splat pose tangents, `[N]` index-aligned with the Gaussians (zeros for culled splats).
 pub fn splat_tangents(gaussians: &Gaussians, state: &RenderState) -> Result<Vec<SplatTangents>> {
     crate::grad::check_gaussians(gaussians, state)?;
+    Ok(tangents_where(gaussians, state, |i| state.splats[i].is_visible()))
+}
+
+/// The tangents of the splats `wanted` says (zeros elsewhere).
+fn tangents_where(
+    gaussians: &Gaussians,
+    state: &RenderState,
+    wanted: impl Fn(usize) -> bool + Sync,
+) -> Vec<SplatTangents> {
     let view = View::<f32>::new(&state.camera, &state.cam_from_world);
-    Ok((0..gaussians.len())
+    (0..gaussians.len())
         .into_par_iter()
         .with_min_len(1024)
-        .map(|i| {
-            if state.splats[i].is_visible() {
-                gaussian_tangents(gaussians, i, &view, state)
-            } else {
-                SplatTangents::default()
+        .map(|i| if wanted(i) { gaussian_tangents(gaussians, i, &view, state) } else { SplatTangents::default() })
+        .collect()
+}
+
+/// The tile pixels to differentiate (inside the image and the mask), in raster order, and their count.
+fn tile_pixels(tx: u32, ty: u32, camera: &crate::Camera, mask: Option<&[bool]>) -> ([u16; TILE_PIXELS], usize) {
+    let width = camera.width as usize;
+    let cols = (camera.width - tx * TILE).min(TILE) as usize;
+    let rows = (camera.height - ty * TILE).min(TILE) as usize;
+    let mut pixels = [0u16; TILE_PIXELS];
+    let mut count = 0;
+    for r in 0..rows {
+        for c in 0..cols {
+            let o = (ty as usize * TS + r) * width + tx as usize * TS + c;
+            if mask.is_none_or(|m| m[o]) {
+                pixels[count] = (r * TS + c) as u16;
+                count += 1;
             }
+        }
+    }
+    (pixels, count)
+}
+
+/// Which splats any differentiated pixel composites: the entries of each tile's list up to the largest
+/// `n_contrib` of its pixels to differentiate. Only these need tangents (a masked query, or the early stop,
+/// leaves many visible splats out).
+fn splats_used(state: &RenderState, mask: Option<&[bool]>) -> Vec<bool> {
+    let bins = &state.bins;
+    let width = state.camera.width as usize;
+    let last: Vec<usize> = (0..bins.num_tiles())
+        .into_par_iter()
+        .map(|t| {
+            let (tx, ty) = (t as u32 % bins.tiles_x, t as u32 / bins.tiles_x);
+            let (pixels, count) = tile_pixels(tx, ty, &state.camera, mask);
+            pixels[..count]
+                .iter()
+                .map(|&p| {
+                    let (r, c) = (p as usize / TS, p as usize % TS);
+                    state.n_contrib[(ty as usize * TS + r) * width + tx as usize * TS + c] as usize
+                })
+                .max()
+                .unwrap_or(0)
         })
-        .collect())
+        .collect();
+    let mut used = vec![false; state.splats.len()];
+    for (t, &n) in last.iter().enumerate() {
+        for &id in &bins.tile(t)[..n] {
+            used[id as usize] = true;
+        }
+    }
+    used
 }
 
 /// The Jacobians of one tile's pixels, planar (component-major): tile pixel `p = r·16 + c` (row `r`, column
@@ -220,19 +277,9 @@ fn tile_jacobians<const DEPTH: bool>(
     let rows = (state.camera.height - ty * TILE).min(TILE) as usize;
     let bg = state.settings.background;
 
-    // The pixels to differentiate (inside the image and the mask), packed in raster order into eight-lane
-    // groups: the work follows the masked pixels, and groups stay compact (a row or two of the tile).
-    let mut pixels = [0u16; TILE_PIXELS];
-    let mut count = 0;
-    for r in 0..rows {
-        for c in 0..cols {
-            let o = (ty as usize * TS + r) * width + tx as usize * TS + c;
-            if mask.is_none_or(|m| m[o]) {
-                pixels[count] = (r * TS + c) as u16;
-                count += 1;
-            }
-        }
-    }
+    // The pixels to differentiate, packed in raster order into eight-lane groups: the work follows the
+    // masked pixels, and groups stay compact (a row or two of the tile).
+    let (pixels, count) = tile_pixels(tx, ty, &state.camera, mask);
     let groups = count.div_ceil(8);
     let (x0, y0) = ((tx * TILE) as f32 + 0.5, (ty * TILE) as f32 + 0.5);
     let mut xs = [f32x8::ZERO; TILE_VECS];
@@ -312,20 +359,16 @@ fn tile_jacobians<const DEPTH: bool>(
             let tk = a.t;
             let w = a_eff * tk;
             for m in 0..6 {
-                let d_alpha = p_mx * d_mx[m] + p_my * d_my[m] + p_a * d_a[m] + p_b * d_b[m] + p_c * d_c[m];
+                let d_alpha = fma(p_c, d_c[m], fma(p_b, d_b[m], fma(p_a, d_a[m], fma(p_my, d_my[m], p_mx * d_mx[m]))));
                 // u = d(α T) = T dα + α dT.
-                let u = tk * d_alpha + a_eff * a.dt[m];
-                if m < 3 {
-                    for ch in 0..3 {
-                        a.dc[6 * ch + m] += w * d_col[ch][m] + col[ch] * u;
-                    }
-                } else {
-                    for ch in 0..3 {
-                        a.dc[6 * ch + m] += col[ch] * u;
-                    }
+                let u = fma(tk, d_alpha, a_eff * a.dt[m]);
+                for ch in 0..3 {
+                    let dc = &mut a.dc[6 * ch + m];
+                    // The colour moves with the translation only (the camera centre).
+                    *dc = if m < 3 { fma(w, d_col[ch][m], fma(col[ch], u, *dc)) } else { fma(col[ch], u, *dc) };
                 }
                 if DEPTH {
-                    a.dd[m] += w * d_z[m] + z * u;
+                    a.dd[m] = fma(w, d_z[m], fma(z, u, a.dd[m]));
                 }
                 // dT_{i+1} = dT_i (1 − α) − T dα = dT_i − u.
                 a.dt[m] -= u;
@@ -384,7 +427,8 @@ where
             return Err(input_error!("mask has {} values, expected {n} (H·W)", m.len()));
         }
     }
-    let tangents = splat_tangents(gaussians, state)?;
+    let used = splats_used(state, mask);
+    let tangents = tangents_where(gaussians, state, |i| used[i]);
     let bins = &state.bins;
     let width = state.camera.width as usize;
     Ok((0..bins.num_tiles())
