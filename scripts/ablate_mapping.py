@@ -4,6 +4,9 @@ half. One JSON line per variant; the report half is measured afterwards with the
 
     python scripts/ablate_mapping.py redkitchen-10 --out /work/maps/ablate \\
         --variant base: --variant dense4:init_stride=4 --variant dense4-6k:init_stride=4,iterations=6000
+
+Besides PnP and Gauss-Newton from it, "GN from truth" is Gauss-Newton started at each query's true pose: its
+drift is the map's own error between its views.
 """
 
 from __future__ import annotations
@@ -61,13 +64,19 @@ def main() -> None:
         frames = query_frames_from_dataset(path, fmt, None, base_loc.info)
         frames = [f for i, f in enumerate(frames) if args.half == "all" or query_half(f.name, i) == args.half]
         truth = {f.name: f.cam_from_world for f in frames}
-        estimates: dict[str, dict] = {"PnP": {}, **{k: {} for k in variants}}
+        # "GN from truth": Gauss-Newton started at the query's true pose. How far it drifts measures the map
+        # itself between its views (a perfect map keeps the true pose), apart from the coarse stage.
+        estimates: dict[str, dict] = {"PnP": {}, **{k: {} for k in variants}, "GN from truth": {}}
         for frame in frames:
             coarse = base_loc.coarse.localize(read_grey(frame.image_path), frame.intrinsics)
             estimates["PnP"][frame.name] = coarse.cam_from_world
             for key, loc in localizers.items():
                 pose = np.asarray(loc.refine(frame, coarse)["cam_from_world"]) if coarse.ok else None
                 estimates[key][frame.name] = pose
+            at_truth = replace(coarse, cam_from_world=truth[frame.name])
+            estimates["GN from truth"][frame.name] = np.asarray(
+                base_loc.refine(frame, at_truth)["cam_from_world"]
+            )
         row = {"variant": name, "settings": text, "map_s": round(map_seconds, 1), "half": args.half}
         info = base_loc.info
         row |= {

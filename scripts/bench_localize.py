@@ -67,6 +67,7 @@ def main() -> None:
     parser.add_argument("--no-align", action="store_true", help="report the map-frame poses too")
     parser.add_argument("--limit", type=int)
     parser.add_argument("--json", type=Path)
+    parser.add_argument("--poses-json", type=Path, help="write every variant's cam_from_world per query here")
     args = parser.parse_args()
     variants: dict[str, tuple[str, LocalizeConfig]] = {}
     for coarse_name in args.coarse.split(","):
@@ -161,6 +162,12 @@ def main() -> None:
     if args.json:
         out |= {"median_seconds": medians, "coarse_paths": {c: dict(v) for c, v in paths.items()}}
         write_json(args.json, out)
+    if args.poses_json:
+        poses = {
+            name: {n: None if p is None else np.asarray(p).tolist() for n, p in est.items()}
+            for name, est in estimates.items()
+        }
+        write_json(args.poses_json, poses)
 
 
 if __name__ == "__main__":
