@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 from bench_localize import query_half
-from bench_mapping import CASES
+from bench_mapping import CASES, rgb_only
 
 from logs.evaluate import evaluate
 from logs.features import read_grey
@@ -48,6 +48,8 @@ def main() -> None:
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     path, fmt, split, depth = CASES[args.case]
+    if args.case.endswith("-rgb"):  # as bench_mapping: a copy of the folder without its depth images
+        path = rgb_only(path, args.out / f"{path.name}-rgb")
     base = replace(FORMAT_PRESETS[fmt], depth=depth)
     for text in args.variant:
         name, config = parse_variant(text, base)
@@ -66,7 +68,9 @@ def main() -> None:
         truth = {f.name: f.cam_from_world for f in frames}
         # "GN from truth": Gauss-Newton started at the query's true pose. How far it drifts measures the map
         # itself between its views (a perfect map keeps the true pose), apart from the coarse stage.
-        estimates: dict[str, dict] = {"PnP": {}, **{k: {} for k in variants}, "GN from truth": {}}
+        # "..., map frame": before the alignment to the mapping poses.
+        estimates: dict[str, dict] = {"PnP": {}, **{k: {} for k in variants}}
+        estimates |= {"GN from truth": {}, "GN from truth, map frame": {}}
         for frame in frames:
             coarse = base_loc.coarse.localize(read_grey(frame.image_path), frame.intrinsics)
             estimates["PnP"][frame.name] = coarse.cam_from_world
@@ -74,8 +78,10 @@ def main() -> None:
                 pose = np.asarray(loc.refine(frame, coarse)["cam_from_world"]) if coarse.ok else None
                 estimates[key][frame.name] = pose
             at_truth = replace(coarse, cam_from_world=truth[frame.name])
-            estimates["GN from truth"][frame.name] = np.asarray(
-                base_loc.refine(frame, at_truth)["cam_from_world"]
+            at_truth_out = base_loc.refine(frame, at_truth)
+            estimates["GN from truth"][frame.name] = np.asarray(at_truth_out["cam_from_world"])
+            estimates["GN from truth, map frame"][frame.name] = np.asarray(
+                at_truth_out["map_frame_cam_from_world"]
             )
         row = {"variant": name, "settings": text, "map_s": round(map_seconds, 1), "half": args.half}
         info = base_loc.info

@@ -132,6 +132,16 @@ def _(w, tmp):
     )
 
 
+@case("map --sh-degree 4")
+def _(w, tmp):
+    return (
+        _map(w, tmp / "m", "--sh-degree", "4"),
+        "argument --sh-degree: invalid choice: 4",
+        [],
+        [tmp / "m"],
+    )
+
+
 @case("map --downscale 0")
 def _(w, tmp):
     return (

@@ -234,3 +234,12 @@ def test_a_map_without_sensor_depth_gets_a_multi_view_stereo_prior(tmp_path):
     prior = info.training["depth_prior"]
     assert prior["source"] == "mvs" and 0.0 < prior["metric_fraction_mean"] < 1.0, prior
     assert info.training["pseudo_views"] > 0 and info.timings["depth_prior"] > 0
+
+
+def test_sh_degree_defaults_to_1_with_sensor_depth_and_3_without():
+    assert MapConfig(depth="sensor").resolved_sh_degree() == 1
+    for depth in ("none", "mvs", "sparse"):
+        assert MapConfig(depth=depth).resolved_sh_degree() == 3
+    assert MapConfig(depth="sensor", sh_degree=3).resolved_sh_degree() == 3
+    with pytest.raises(InputError, match="sh_degree"):
+        MapConfig(sh_degree=4).check()

@@ -72,7 +72,13 @@ class MapConfig:
     # (redkitchen, 10 views: 63 mm median depth error at the queries); 0.5 brings it to 18 mm, +0.5 dB
     # PSNR at the queries and 2.7 -> 2.3 cm median after Gauss-Newton refinement (scripts/bench_localize.py).
     lambda_depth: float = 0.5
-    sh_degree: int = 3
+    # Degree of the colours' spherical harmonics; None: 1 with sensor depth, 3 (3DGS) otherwise. With sensor
+    # depth and 10 views degree 3 fits each view's exposure and noise as view dependence, which the map then
+    # shows between its views (redkitchen, 10 frames, validation queries, two seeds: Gauss-Newton 2.18 / 2.09
+    # -> 1.93 / 2.01 cm, 2.10 / 2.05 -> 1.88 / 1.80 cm started at the true pose; 50 frames: the same accuracy,
+    # mapping 15 % faster). Without depth the two seeds disagree (from the true pose +0.16 / -0.23 cm, the
+    # rotation worse in both), so those maps keep degree 3 (docs/benchmarks.md).
+    sh_degree: int | None = None
     pseudo_views_per_pair: int = 4  # K interpolated views between consecutive mapping views (0 = off)
     checkpoint_every: int = 500
     depth_points: bool = False  # with sensor depth: every untriangulated keypoint gets a 3D point from it
@@ -96,7 +102,7 @@ class MapConfig:
                 np.isfinite(self.lambda_depth) and self.lambda_depth >= 0,
                 "a finite number >= 0",
             ),
-            ("sh_degree", 0 <= self.sh_degree <= 3, "0 to 3"),
+            ("sh_degree", self.sh_degree is None or 0 <= self.sh_degree <= 3, "0 to 3 or None"),
             ("pseudo_views_per_pair", self.pseudo_views_per_pair >= 0, ">= 0"),
             ("checkpoint_every", self.checkpoint_every >= 1, ">= 1"),
             ("max_gaussians", self.max_gaussians >= 1, ">= 1"),
@@ -110,6 +116,12 @@ class MapConfig:
             _core.TrainConfig(**self.trainer_options())
         except TypeError as e:  # a misspelt key of `train`
             raise InputError(f"MapConfig.train: {e}") from None
+
+    def resolved_sh_degree(self) -> int:
+        """`sh_degree`, or when None the default for this depth source (1 with sensor depth, else 3)."""
+        if self.sh_degree is not None:
+            return self.sh_degree
+        return 1 if self.depth == "sensor" else 3
 
     def trainer_options(self) -> dict:
         it = self.iterations
@@ -486,7 +498,7 @@ def build_map(
         print(f"resuming from iteration {start}")
     else:
         dense = grid_depth_points(views, config.init_stride) if config.init_stride > 0 else None
-        start, gaussians = 0, initial_gaussians(model, config.sh_degree, dense)
+        start, gaussians = 0, initial_gaussians(model, config.resolved_sh_degree(), dense)
     initial_psnr = mean_psnr(gaussians, views) if start == 0 else None
     timings["load"] = time.perf_counter() - t0
 
@@ -533,7 +545,7 @@ def build_map(
             "downscale": config.downscale,
             "depth": config.depth,
             "depth_prior": prior_stats,
-            "sh_degree": config.sh_degree,
+            "sh_degree": config.resolved_sh_degree(),
             **train_stats,
         },
         quality=quality,
@@ -591,6 +603,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="weight of the sensor-depth L1 loss (default: 0.5; METHOD: 0.05)",
     )
     parser.add_argument("--depth-points", action="store_true", help="add sensor-depth points to the SfM init")
+    parser.add_argument(
+        "--sh-degree",
+        type=int,
+        choices=range(4),
+        metavar="{0,1,2,3}",
+        help="spherical-harmonics degree of the colours (default: 1 with sensor depth, else 3 as 3DGS)",
+    )
     parser.add_argument("--fx", type=positive_float, help="override focal length (7scenes: default 525)")
     parser.add_argument(
         "--resume",
@@ -613,6 +632,7 @@ def run(args: argparse.Namespace) -> int:
         depth=given(args.depth, base.depth),
         pseudo_views_per_pair=given(args.pseudo_views, base.pseudo_views_per_pair),
         lambda_depth=given(args.lambda_depth, base.lambda_depth),
+        sh_degree=given(args.sh_degree, base.sh_degree),
         checkpoint_every=base.checkpoint_every,
         depth_points=args.depth_points,
         seed=args.seed,
