@@ -30,6 +30,8 @@ def small_map(tmp_path_factory):
     # SH degree 3 (the default with sensor depth is 1): the wrong-start and confidence cases below were set on
     # this map; with degree 1 one query of this 6-view, 1/8-size map ends 5.6° off at confidence 0.500, on the
     # threshold (docs/benchmarks.md measures the confidence on real maps of both degrees).
-    config = MapConfig(iterations=250, downscale=8, pseudo_views_per_pair=2, checkpoint_every=100, sh_degree=3)
+    config = MapConfig(
+        iterations=250, downscale=8, pseudo_views_per_pair=2, checkpoint_every=100, sh_degree=3
+    )
     info = build_map(REDKITCHEN, "7scenes", out, config, split={"train_count": 6}, dataset_options={})
     return out, info
