@@ -179,34 +179,35 @@ fn tile_pixels(tx: u32, ty: u32, camera: &crate::Camera, mask: Option<&[bool]>) 
     (pixels, count)
 }
 
-/// Which splats any differentiated pixel composites: the entries of each tile's list up to the largest
-/// `n_contrib` of its pixels to differentiate. Only these need tangents (a masked query, or the early stop,
-/// leaves many visible splats out).
-fn splats_used(state: &RenderState, mask: Option<&[bool]>) -> Vec<bool> {
+/// Which splats any differentiated pixel composites — the entries of each tile's list up to the largest
+/// `n_contrib` of its pixels to differentiate; only these need tangents (a masked query, or the early stop,
+/// leaves many visible splats out) — and how many pixels each tile has to differentiate.
+fn splats_used(state: &RenderState, mask: Option<&[bool]>) -> (Vec<bool>, Vec<usize>) {
     let bins = &state.bins;
     let width = state.camera.width as usize;
-    let last: Vec<usize> = (0..bins.num_tiles())
+    let (last, counts): (Vec<usize>, Vec<usize>) = (0..bins.num_tiles())
         .into_par_iter()
         .map(|t| {
             let (tx, ty) = (t as u32 % bins.tiles_x, t as u32 / bins.tiles_x);
             let (pixels, count) = tile_pixels(tx, ty, &state.camera, mask);
-            pixels[..count]
+            let last = pixels[..count]
                 .iter()
                 .map(|&p| {
                     let (r, c) = (p as usize / TS, p as usize % TS);
                     state.n_contrib[(ty as usize * TS + r) * width + tx as usize * TS + c] as usize
                 })
                 .max()
-                .unwrap_or(0)
+                .unwrap_or(0);
+            (last, count)
         })
-        .collect();
+        .unzip();
     let mut used = vec![false; state.splats.len()];
     for (t, &n) in last.iter().enumerate() {
         for &id in &bins.tile(t)[..n] {
             used[id as usize] = true;
         }
     }
-    used
+    (used, counts)
 }
 
 /// The Jacobians of one tile's pixels, planar (component-major): tile pixel `p = r·16 + c` (row `r`, column
@@ -427,10 +428,9 @@ where
             return Err(input_error!("mask has {} values, expected {n} (H·W)", m.len()));
         }
     }
-    let used = splats_used(state, mask);
+    let (used, pixel_counts) = splats_used(state, mask);
     let tangents = tangents_where(gaussians, state, |i| used[i]);
     let bins = &state.bins;
-    let width = state.camera.width as usize;
     Ok((0..bins.num_tiles())
         .into_par_iter()
         .map_init(
@@ -447,16 +447,8 @@ where
             },
             |buf, t| {
                 let (tx, ty) = (t as u32 % bins.tiles_x, t as u32 / bins.tiles_x);
-                if let Some(m) = mask {
-                    let cols = (state.camera.width - tx * TILE).min(TILE) as usize;
-                    let rows = (state.camera.height - ty * TILE).min(TILE) as usize;
-                    let any = (0..rows).any(|r| {
-                        let o = (ty as usize * TS + r) * width + tx as usize * TS;
-                        m[o..o + cols].iter().any(|&b| b)
-                    });
-                    if !any {
-                        return None;
-                    }
+                if mask.is_some() && pixel_counts[t] == 0 {
+                    return None;
                 }
                 if depth {
                     tile_jacobians::<true>(tx, ty, bins.tile(t), state, &tangents, mask, buf);
