@@ -237,9 +237,16 @@ def test_a_map_without_sensor_depth_gets_a_multi_view_stereo_prior(tmp_path):
 
 
 def test_sh_degree_defaults_to_1_with_sensor_depth_and_3_without():
-    assert MapConfig(depth="sensor").resolved_sh_degree() == 1
+    intr = Intrinsics(40.0, 40.0, 20.0, 15.0, 40, 30)
+    frame = Frame("a", Path("a.png"), intr, np.eye(4))
+    color = np.full((30, 40, 3), 0.5, np.float32)
+    with_depth = LoadedView(frame, intr, color, np.full((30, 40), 2.0, np.float32), None)
+    rgb = LoadedView(frame, intr, color, None, None)
+    assert MapConfig(depth="sensor").resolved_sh_degree([rgb, with_depth]) == 1
+    # A "sensor" dataset without depth images is RGB data; metric depth from geometry is not sensor depth.
+    assert MapConfig(depth="sensor").resolved_sh_degree([rgb, rgb]) == 3
     for depth in ("none", "mvs", "sparse"):
-        assert MapConfig(depth=depth).resolved_sh_degree() == 3
-    assert MapConfig(depth="sensor", sh_degree=3).resolved_sh_degree() == 3
+        assert MapConfig(depth=depth).resolved_sh_degree([with_depth]) == 3
+    assert MapConfig(depth="sensor", sh_degree=3).resolved_sh_degree([with_depth]) == 3
     with pytest.raises(InputError, match="sh_degree"):
         MapConfig(sh_degree=4).check()

@@ -117,11 +117,14 @@ class MapConfig:
         except TypeError as e:  # a misspelt key of `train`
             raise InputError(f"MapConfig.train: {e}") from None
 
-    def resolved_sh_degree(self) -> int:
-        """`sh_degree`, or when None the default for this depth source (1 with sensor depth, else 3)."""
+    def resolved_sh_degree(self, views: list[LoadedView]) -> int:
+        """`sh_degree`, or when None the default for the mapping views: 1 when they have sensor depth (``depth =
+        "sensor"`` and a depth image for some view), else 3 — a ``"sensor"`` dataset without depth images is
+        RGB data."""
         if self.sh_degree is not None:
             return self.sh_degree
-        return 1 if self.depth == "sensor" else 3
+        has_sensor_depth = self.depth == "sensor" and any(v.depth is not None for v in views)
+        return 1 if has_sensor_depth else 3
 
     def trainer_options(self) -> dict:
         it = self.iterations
@@ -498,7 +501,7 @@ def build_map(
         print(f"resuming from iteration {start}")
     else:
         dense = grid_depth_points(views, config.init_stride) if config.init_stride > 0 else None
-        start, gaussians = 0, initial_gaussians(model, config.resolved_sh_degree(), dense)
+        start, gaussians = 0, initial_gaussians(model, config.resolved_sh_degree(views), dense)
     initial_psnr = mean_psnr(gaussians, views) if start == 0 else None
     timings["load"] = time.perf_counter() - t0
 
@@ -545,7 +548,7 @@ def build_map(
             "downscale": config.downscale,
             "depth": config.depth,
             "depth_prior": prior_stats,
-            "sh_degree": config.resolved_sh_degree(),
+            "sh_degree": gaussians.sh_degree,
             **train_stats,
         },
         quality=quality,
