@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
-from logs.alignment import Anchors
+from logs.alignment import Anchors, nearest_other_distance
 from logs.errors import InputError
 from logs.geometry import exp_se3, invert
 
@@ -100,3 +104,18 @@ def test_anchor_weights_do_not_depend_on_the_map_units():
     assert centimetres.anchors == metres.anchors
     np.testing.assert_allclose(centimetres.weights, metres.weights, rtol=1e-9)
     np.testing.assert_allclose(centimetres.translation, 100 * metres.translation, rtol=1e-6)
+
+
+def test_nearest_other_distance_matches_a_kd_tree_across_blocks():
+    rng = np.random.default_rng(3)
+    points = rng.normal(size=(300, 3))  # more than one block of rows
+    points[7] = points[250]  # a duplicate: distance 0 to the other, not to itself
+    expected = cKDTree(points).query(points, k=2)[0][:, 1]
+    np.testing.assert_allclose(nearest_other_distance(points), expected, rtol=1e-12, atol=1e-15)
+    assert nearest_other_distance(points)[7] == 0.0
+
+
+def test_localization_does_not_load_scipy():
+    # scipy costs about 40 MB resident; only mapping needs it (issue 13's memory bound).
+    code = "import sys, logs.localize, logs.cli; sys.exit('scipy' in sys.modules)"
+    assert subprocess.run([sys.executable, "-c", code]).returncode == 0

@@ -31,7 +31,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from logs import _core
 from logs.errors import InputError
@@ -40,6 +39,22 @@ from logs.geometry import camera_center, exp_se3, invert, log_se3
 
 MAX_OFFSET_DEPTH_FRACTION = 0.05  # a map-optimal pose moves less than this x the view's median depth
 MAX_OFFSET_DEG = 3.0  # ... and less than this rotation (measured offsets: 0.9 cm / 0.36° at 50 views)
+_BLOCK = 128  # rows of the distance matrix held at once by `nearest_other_distance`
+
+
+def nearest_other_distance(points: np.ndarray) -> np.ndarray:
+    """``[N]``: the distance of each of ``[N, 3]`` points (N ≥ 2) to its nearest other point.
+
+    Brute force in blocks of rows (``3 · _BLOCK · N`` floats at once): a map's anchors are its mapping views, few enough
+    for that, and it keeps scipy (about 40 MB resident) out of the localization process."""
+    points = np.asarray(points, dtype=np.float64)
+    nearest = np.empty(len(points))
+    for start in range(0, len(points), _BLOCK):
+        block = points[start : start + _BLOCK]
+        d2 = ((block[:, None, :] - points[None, :, :]) ** 2).sum(axis=2)
+        d2[np.arange(len(block)), np.arange(start, start + len(block))] = np.inf
+        nearest[start : start + len(block)] = np.sqrt(d2.min(axis=1))
+    return nearest
 
 
 def map_optimal_poses(
@@ -108,10 +123,9 @@ class Anchors:
         ]
         self.centres = np.array([camera_center(p) for p in map_optimal])
         self.axes = np.array([p[2, :3] for p in map_optimal])  # optical axes in the world frame
-        median_spacing = 0.0
-        if len(self.names) > 1:  # distance of each anchor to its nearest other anchor (k-d tree: big maps)
-            nearest, _ = cKDTree(self.centres).query(self.centres, k=2)
-            median_spacing = float(np.median(nearest[:, 1]))
+        median_spacing = (
+            float(np.median(nearest_other_distance(self.centres))) if len(self.names) > 1 else 0.0
+        )
         self.eps = max(0.1 * median_spacing, 1e-12)
 
     def align_pose(self, cam_from_world: np.ndarray) -> tuple[np.ndarray, Alignment]:
