@@ -160,6 +160,34 @@ fn tangents_where(
         .collect()
 }
 
+/// The tangents of the splats `used` marks, packed: splat `i`'s are `tangents[slots[i]]` (`slots` is
+/// `u32::MAX` for the others). An `[N]`-aligned table would be 216 bytes per Gaussian of the map, most of it
+/// zeros written and never read: 33 MB on a 153k-Gaussian map, the largest buffer of a refinement.
+struct PackedTangents {
+    slots: Vec<u32>,
+    tangents: Vec<SplatTangents>,
+}
+
+impl PackedTangents {
+    fn new(gaussians: &Gaussians, state: &RenderState, used: &[bool]) -> Self {
+        let ids: Vec<u32> = (0..used.len() as u32).filter(|&i| used[i as usize]).collect();
+        let mut slots = vec![u32::MAX; used.len()];
+        for (k, &i) in ids.iter().enumerate() {
+            slots[i as usize] = k as u32;
+        }
+        let view = View::<f32>::new(&state.camera, &state.cam_from_world);
+        let tangents =
+            ids.par_iter().with_min_len(256).map(|&i| gaussian_tangents(gaussians, i as usize, &view, state)).collect();
+        Self { slots, tangents }
+    }
+
+    /// The tangents of used splat `id`.
+    #[inline(always)]
+    fn of(&self, id: u32) -> &SplatTangents {
+        &self.tangents[self.slots[id as usize] as usize]
+    }
+}
+
 /// The tile pixels to differentiate (inside the image and the mask), in raster order, and their count.
 fn tile_pixels(tx: u32, ty: u32, camera: &crate::Camera, mask: Option<&[bool]>) -> ([u16; TILE_PIXELS], usize) {
     let width = camera.width as usize;
@@ -269,7 +297,7 @@ fn tile_jacobians<const DEPTH: bool>(
     ty: u32,
     ids: &[u32],
     state: &RenderState,
-    tangents: &[SplatTangents],
+    tangents: &PackedTangents,
     mask: Option<&[bool]>,
     out: &mut TileJacobians,
 ) {
@@ -311,7 +339,7 @@ fn tile_jacobians<const DEPTH: bool>(
     let max_n = group_max[..groups].iter().copied().max().unwrap_or(0);
     for (j, &id) in ids.iter().enumerate().take(max_n) {
         let s = &state.splats[id as usize];
-        let st = &tangents[id as usize];
+        let st = tangents.of(id);
         // The forward pass composites a splat only on the rows of its bounding box (and its columns hold
         // every pixel where it can reach α ≥ 1/255).
         let (r0, r1) = splat_rows(s, ty);
@@ -429,7 +457,7 @@ where
         }
     }
     let (used, pixel_counts) = splats_used(state, mask);
-    let tangents = tangents_where(gaussians, state, |i| used[i]);
+    let tangents = PackedTangents::new(gaussians, state, &used);
     let bins = &state.bins;
     Ok((0..bins.num_tiles())
         .into_par_iter()
