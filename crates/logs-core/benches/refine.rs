@@ -41,12 +41,12 @@ fn bench_scene(c: &mut Criterion, name: &str, g: &Gaussians, camera: &Camera, tr
     let objective = Objective::new(&level, &images.occupancy, &options).unwrap();
     let adam = RefineOptions::adam();
     let objective_l1 = Objective::new(&level, &images.occupancy, &adam).unwrap();
-    let eval = objective.evaluate(g, &init, 0.0, 0.0);
+    let (eval, state) = objective.evaluate(g, &init, 0.0, 0.0);
     eprintln!(
         "{name} 100k 640x480: {} masked pixels of {}, {} tile intersections, {} threads",
         objective.count,
         camera.num_pixels(),
-        eval.state.bins.ids.len(),
+        state.bins.ids.len(),
         rayon::current_num_threads()
     );
 
@@ -54,16 +54,16 @@ fn bench_scene(c: &mut Criterion, name: &str, g: &Gaussians, camera: &Camera, tr
     group.sample_size(10);
     group.bench_function("gauss_newton_iteration", |b| {
         b.iter(|| {
-            let e = objective.evaluate(g, &init, 0.0, 0.0);
-            let ne = objective.normal_equations(g, &e).unwrap();
+            let (e, s) = objective.evaluate(g, &init, 0.0, 0.0);
+            let ne = objective.normal_equations(g, &e, &s).unwrap();
             let inv = 1.0 / objective.count as f64;
             damped_step(&(ne.h * inv), &(ne.g * inv), 1e-4, 8).unwrap()
         })
     });
     group.bench_function("adam_iteration", |b| {
         b.iter(|| {
-            let e = objective_l1.evaluate(g, &init, 0.0, 0.0);
-            let grad = objective_l1.gradient(g, &e).unwrap();
+            let (e, s) = objective_l1.evaluate(g, &init, 0.0, 0.0);
+            let grad = objective_l1.gradient(g, &e, &s).unwrap();
             let step = Vector6::from_fn(|k, _| -1e-3 * grad[k].signum());
             exp(&step).compose(&e.pose)
         })
@@ -73,9 +73,9 @@ fn bench_scene(c: &mut Criterion, name: &str, g: &Gaussians, camera: &Camera, tr
         return;
     }
     group.bench_function("render_and_cost", |b| b.iter(|| objective.evaluate(g, &init, 0.0, 0.0)));
-    group.bench_function("normal_equations", |b| b.iter(|| objective.normal_equations(g, &eval).unwrap()));
-    group.bench_function("gradient", |b| b.iter(|| objective_l1.gradient(g, &eval).unwrap()));
-    group.bench_function("pose_jacobians", |b| b.iter(|| pose_jacobians(g, &eval.state).unwrap()));
+    group.bench_function("normal_equations", |b| b.iter(|| objective.normal_equations(g, &eval, &state).unwrap()));
+    group.bench_function("gradient", |b| b.iter(|| objective_l1.gradient(g, &eval, &state).unwrap()));
+    group.bench_function("pose_jacobians", |b| b.iter(|| pose_jacobians(g, &state).unwrap()));
     group.finish();
 }
 

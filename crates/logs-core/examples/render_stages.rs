@@ -71,13 +71,13 @@ fn run() -> Result<(), String> {
     let q = Query { color: &query.color, depth: None, keypoints: None };
     let level = Level::new(&camera, &q, 0, &options.mask).map_err(|e| e.to_string())?;
     let objective = Objective::new(&level, &query.occupancy, &options).map_err(|e| e.to_string())?;
-    let evaluation = objective.evaluate(&g, &pose, 0.0, 0.0);
+    let (evaluation, state) = objective.evaluate(&g, &pose, 0.0, 0.0);
     let evaluate_ms = mean_ms(|| objective.evaluate(&g, &pose, 0.0, 0.0));
-    let normal_ms = mean_ms(|| objective.normal_equations(&g, &evaluation).map(|ne| ne.h));
+    let normal_ms = mean_ms(|| objective.normal_equations(&g, &evaluation, &state).map(|ne| ne.h));
     // The per-pixel Jacobians alone (the normal equations minus their reduction).
     let jacobians_ms =
-        mean_ms(|| jacobian::for_each_tile(&g, &evaluation.state, Some(&objective.mask), false, |tj| tj.color[0][0]));
-    let tangents_ms = mean_ms(|| jacobian::splat_tangents(&g, &evaluation.state).map(|t| t.len()));
+        mean_ms(|| jacobian::for_each_tile(&g, &state, Some(&objective.mask), false, |tj| tj.color[0][0]));
+    let tangents_ms = mean_ms(|| jacobian::splat_tangents(&g, &state).map(|t| t.len()));
     println!(
         "Gauss-Newton, {} masked pixels: render and cost {evaluate_ms:.2} ms, normal equations {normal_ms:.2} ms \
          (of which the per-pixel Jacobians {jacobians_ms:.2} ms, their per-splat tangents {tangents_ms:.2} ms)",

@@ -126,8 +126,8 @@ fn main() {
         report(
             "gauss_newton_iteration",
             median_ms(runs, || {
-                let e = objective.evaluate(&g, &init, 0.0, 0.0);
-                let ne = objective.normal_equations(&g, &e).unwrap();
+                let (e, s) = objective.evaluate(&g, &init, 0.0, 0.0);
+                let ne = objective.normal_equations(&g, &e, &s).unwrap();
                 let inv = 1.0 / objective.count as f64;
                 black_box(damped_step(&(ne.h * inv), &(ne.g * inv), 1e-4, 8))
             }),
@@ -137,8 +137,8 @@ fn main() {
         report(
             "adam_iteration",
             median_ms(runs, || {
-                let e = objective_l1.evaluate(&g, &init, 0.0, 0.0);
-                black_box(objective_l1.gradient(&g, &e).unwrap())
+                let (e, s) = objective_l1.evaluate(&g, &init, 0.0, 0.0);
+                black_box(objective_l1.gradient(&g, &e, &s).unwrap())
             }),
         );
     }

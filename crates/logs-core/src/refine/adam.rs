@@ -6,6 +6,7 @@
 //! - Every step tried is recorded and shown to the observer; a `Stop` ends the level after that step.
 
 use crate::gaussians::Gaussians;
+use crate::render::RenderState;
 use crate::se3::exp;
 use crate::Result;
 
@@ -16,16 +17,17 @@ pub(super) fn run_adam(
     gaussians: &Gaussians,
     objective: &Objective,
     start: Evaluation,
+    start_state: RenderState,
     options: &RefineOptions,
     steps: &mut Steps,
 ) -> Result<LevelRun> {
     let ad = &options.adam;
     let (mut m, mut v) = ([0.0f64; 8], [0.0f64; 8]);
-    let mut current = start;
+    let (mut current, mut state) = (start, start_state);
     let mut best: Option<Evaluation> = None;
     let mut converged = false;
     for t in 1..=steps.budget(options.max_iterations) {
-        let grad = objective.gradient(gaussians, &current)?;
+        let grad = objective.gradient(gaussians, &current, &state)?;
         let mut step = Vector8::zeros();
         let (c1, c2) = (1.0 - ad.beta1.powi(t as i32), 1.0 - ad.beta2.powi(t as i32));
         for k in 0..8 {
@@ -46,11 +48,11 @@ pub(super) fn run_adam(
             damping: ad.lr,
         });
         let pose = exp(&tangent(&step)).compose(&current.pose);
-        let next = objective.evaluate(gaussians, &pose, current.a + step[6], current.b + step[7]);
+        let (next, next_state) = objective.evaluate(gaussians, &pose, current.a + step[6], current.b + step[7]);
         if best.as_ref().is_none_or(|b| current.cost < b.cost) {
             best = Some(current);
         }
-        current = next;
+        (current, state) = (next, next_state);
         if step_norm < ad.min_step {
             converged = true;
             break;

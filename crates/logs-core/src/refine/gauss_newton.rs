@@ -8,6 +8,7 @@
 use nalgebra::Matrix6;
 
 use crate::gaussians::Gaussians;
+use crate::render::RenderState;
 use crate::se3::exp;
 use crate::Result;
 
@@ -38,6 +39,7 @@ pub(super) fn run_gauss_newton(
     gaussians: &Gaussians,
     objective: &Objective,
     start: Evaluation,
+    start_state: RenderState,
     options: &RefineOptions,
     steps: &mut Steps,
 ) -> Result<LevelRun> {
@@ -45,7 +47,9 @@ pub(super) fn run_gauss_newton(
     let n = if options.optimize_brightness { 8 } else { 6 };
     let inv = 1.0 / objective.count as f64;
     let mut current = start;
-    let mut ne = objective.normal_equations(gaussians, &current)?;
+    // A render state is needed only for the normal equations: each is dropped once they are made.
+    let mut ne = objective.normal_equations(gaussians, &current, &start_state)?;
+    drop(start_state);
     let (mut mu, mut nu) = (gn.initial_damping, 2.0);
     let mut rejections = 0;
     let mut converged = false;
@@ -59,7 +63,8 @@ pub(super) fn run_gauss_newton(
         let step_norm = tangent(&step).norm();
         let predicted = -(g.dot(&step) + 0.5 * step.dot(&(h * step)));
         let pose = exp(&tangent(&step)).compose(&current.pose);
-        let candidate = objective.evaluate(gaussians, &pose, current.a + step[6], current.b + step[7]);
+        let (candidate, candidate_state) =
+            objective.evaluate(gaussians, &pose, current.a + step[6], current.b + step[7]);
         let decrease = current.cost - candidate.cost;
         let accepted = decrease > 0.0 && candidate.cost.is_finite();
         let go_on = steps.record(IterationRecord {
@@ -76,7 +81,7 @@ pub(super) fn run_gauss_newton(
             rejections = 0;
             let relative = decrease / current.cost.abs().max(1e-300);
             current = candidate;
-            ne = objective.normal_equations(gaussians, &current)?;
+            ne = objective.normal_equations(gaussians, &current, &candidate_state)?;
             if step_norm < gn.min_step || relative < gn.min_relative_decrease {
                 converged = true;
                 break;

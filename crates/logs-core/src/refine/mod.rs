@@ -75,7 +75,7 @@ use std::time::Instant;
 
 use crate::camera::Camera;
 use crate::gaussians::Gaussians;
-use crate::render::render;
+use crate::render::{render, Images, RenderState};
 use crate::se3::Pose;
 use crate::{input_error, Result};
 use adam::run_adam;
@@ -93,6 +93,22 @@ struct LevelRun {
     best: Evaluation,
     converged: bool,
     normal_equations: Option<NormalEquations>,
+}
+
+/// The initial pose's full-resolution render: the state made at the start while it is unused (it is moved out
+/// once, to the level that starts there), else the same render made again (rendering is deterministic).
+fn take_init_render(
+    init_state: &mut Option<RenderState>,
+    init_images: &Images,
+    gaussians: &Gaussians,
+    camera: &Camera,
+    init: &Pose,
+    options: &RefineOptions,
+) -> (Images, RenderState) {
+    match init_state.take() {
+        Some(state) => (init_images.clone(), state),
+        None => render(gaussians, camera, init, &options.settings),
+    }
 }
 
 /// `(M_grad ∪ M_fea) ∩ M_occ(T₀)` (the initial full-resolution mask) `∩ M_occ` of another render.
@@ -170,6 +186,7 @@ pub fn refine_observed(
     // Full resolution, initial pose: the mask must not be empty.
     let full = Level::new(camera, query, 0, &options.mask)?;
     let (init_images, init_state) = render(gaussians, camera, init, &options.settings);
+    let mut init_state = Some(init_state);
     let init_objective = Objective::new(&full, &init_images.occupancy, options)?;
     let mut result = RefineResult {
         cam_from_world: *init,
@@ -196,7 +213,7 @@ pub fn refine_observed(
     for index in (0..options.pyramid_levels).rev() {
         let level = if index == 0 { full.clone() } else { Level::new(camera, query, index, &options.mask)? };
         let (mut images, mut state) = if index == 0 && pose == *init {
-            (init_images.clone(), init_state.clone())
+            take_init_render(&mut init_state, &init_images, gaussians, camera, init, options)
         } else {
             render(gaussians, &level.camera, &pose, &options.settings)
         };
@@ -207,12 +224,12 @@ pub fn refine_observed(
             let judge = init_objective.with_mask(common_mask(&init_objective.mask, &images.occupancy, options));
             if judge.count > 0 && judge.cost(&init_images, 0.0, 0.0) <= judge.cost(&images, a, b) {
                 (pose, a, b) = (*init, 0.0, 0.0);
-                (images, state) = (init_images.clone(), init_state.clone());
+                (images, state) = take_init_render(&mut init_state, &init_images, gaussians, camera, init, options);
             }
         }
         let objective = Objective::new(&level, &images.occupancy, options)?;
         let cost = objective.cost(&images, a, b);
-        let start = Evaluation { pose, a, b, images, state, cost };
+        let start = Evaluation { pose, a, b, images, cost };
         if objective.count == 0 {
             // The coarse levels moved the view off the map: nothing to optimise here; accept/reject decides.
             if index == 0 {
@@ -221,8 +238,8 @@ pub fn refine_observed(
             continue;
         }
         let run = match options.optimizer {
-            Optimizer::GaussNewton => run_gauss_newton(gaussians, &objective, start, options, &mut steps)?,
-            Optimizer::Adam => run_adam(gaussians, &objective, start, options, &mut steps)?,
+            Optimizer::GaussNewton => run_gauss_newton(gaussians, &objective, start, state, options, &mut steps)?,
+            Optimizer::Adam => run_adam(gaussians, &objective, start, state, options, &mut steps)?,
         };
         (pose, a, b) = (run.best.pose, run.best.a, run.best.b);
         last = (index == 0).then_some(run);
@@ -259,9 +276,9 @@ pub fn refine_observed(
         let ne = if result.accepted {
             last.normal_equations
         } else {
-            let start =
-                Evaluation { pose: *init, a: 0.0, b: 0.0, images: init_images, state: init_state, cost: f64::NAN };
-            Some(init_objective.normal_equations(gaussians, &start)?)
+            let (images, state) = take_init_render(&mut init_state, &init_images, gaussians, camera, init, options);
+            let start = Evaluation { pose: *init, a: 0.0, b: 0.0, images, cost: f64::NAN };
+            Some(init_objective.normal_equations(gaussians, &start, &state)?)
         };
         result.covariance = ne.and_then(|ne| covariance(&ne, n_params));
     }

@@ -24,14 +24,15 @@ use super::{Level, Loss, RefineOptions};
 pub(super) type Matrix8 = SMatrix<f64, 8, 8>;
 pub(super) type Vector8 = SVector<f64, 8>;
 
-/// A rendered iterate and its cost on an [`Objective`].
+/// A rendered iterate and its cost on an [`Objective`]. The render state its derivatives need comes beside
+/// it from [`Objective::evaluate`], so that a solver can drop it once they are computed: a level then holds
+/// one render state at a time, not one per iterate it keeps (each is 64 bytes per Gaussian of the map).
 #[derive(Clone, Debug)]
 pub struct Evaluation {
     pub pose: Pose,
     pub a: f64,
     pub b: f64,
     pub images: Images,
-    pub state: RenderState,
     pub cost: f64,
 }
 
@@ -165,15 +166,16 @@ impl<'a> Objective<'a> {
         rows.iter().sum::<f64>() / self.count as f64
     }
 
-    /// Render `pose` at this level and evaluate `F`.
-    pub fn evaluate(&self, gaussians: &Gaussians, pose: &Pose, a: f64, b: f64) -> Evaluation {
+    /// Render `pose` at this level and evaluate `F`: the iterate and its render state.
+    pub fn evaluate(&self, gaussians: &Gaussians, pose: &Pose, a: f64, b: f64) -> (Evaluation, RenderState) {
         let (images, state) = render(gaussians, &self.level.camera, pose, &self.settings);
         let cost = self.cost(&images, a, b);
-        Evaluation { pose: *pose, a, b, images, state, cost }
+        (Evaluation { pose: *pose, a, b, images, cost }, state)
     }
 
-    /// `∇F` with respect to `[ρ; φ; a; b]` (the pose part through [`backward_pose`]).
-    pub fn gradient(&self, gaussians: &Gaussians, eval: &Evaluation) -> Result<[f64; 8]> {
+    /// `∇F` with respect to `[ρ; φ; a; b]` (the pose part through [`backward_pose`]) at `eval`, rendered as
+    /// `state`.
+    pub fn gradient(&self, gaussians: &Gaussians, eval: &Evaluation, state: &RenderState) -> Result<[f64; 8]> {
         let n = self.level.camera.num_pixels();
         let t = self.terms(eval.a, eval.b);
         let inv = 1.0 / self.count.max(1) as f64;
@@ -206,13 +208,19 @@ impl<'a> Objective<'a> {
             v_depth: has_depth.then_some(&v_depth[..]),
             v_occupancy: has_depth.then_some(&v_occ[..]),
         };
-        let p = backward_pose(gaussians, &eval.state, &cot)?;
+        let p = backward_pose(gaussians, state, &cot)?;
         let (ga, gb) = if self.optimize_brightness { (ga, gb) } else { (0.0, 0.0) };
         Ok([p[0], p[1], p[2], p[3], p[4], p[5], ga, gb])
     }
 
-    /// The normal equations at `eval` from the per-pixel Jacobians (see [`NormalEquations`]).
-    pub fn normal_equations(&self, gaussians: &Gaussians, eval: &Evaluation) -> Result<NormalEquations> {
+    /// The normal equations at `eval`, rendered as `state`, from the per-pixel Jacobians (see
+    /// [`NormalEquations`]).
+    pub fn normal_equations(
+        &self,
+        gaussians: &Gaussians,
+        eval: &Evaluation,
+        state: &RenderState,
+    ) -> Result<NormalEquations> {
         #[derive(Clone, Copy)]
         struct Sums {
             h: [[f64; 8]; 8],
@@ -238,7 +246,7 @@ impl<'a> Objective<'a> {
         let images = &eval.images;
         let brightness = self.optimize_brightness;
         let depth = self.level.depth.is_some() && self.lambda_geo > 0.0;
-        let tiles = for_each_tile(gaussians, &eval.state, Some(&self.mask), depth, |tj| {
+        let tiles = for_each_tile(gaussians, state, Some(&self.mask), depth, |tj| {
             let mut s = Sums { h: [[0.0; 8]; 8], g: [0.0; 8], cost: 0.0, wrr: 0.0, m: 0 };
             for r in 0..tj.rows {
                 for c in 0..tj.cols {
