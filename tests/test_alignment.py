@@ -115,7 +115,11 @@ def test_nearest_other_distance_matches_a_kd_tree_across_blocks():
     assert nearest_other_distance(points)[7] == 0.0
 
 
-def test_localization_does_not_load_scipy():
-    # scipy costs about 40 MB resident; only mapping needs it (issue 13's memory bound).
-    code = "import sys, logs.localize, logs.cli; sys.exit('scipy' in sys.modules)"
-    assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+def test_the_localize_command_does_not_load_scipy():
+    # scipy costs about 40 MB resident; only mapping needs it (issue 13's memory bound). The CLI imports only
+    # the module of the command it runs.
+    code = (
+        "import sys; from logs import cli; rc = cli.main(['localize', '--help']);"
+        "sys.exit(3 if 'scipy' in sys.modules or 'logs.mapping' in sys.modules else rc)"
+    )
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True).returncode == 0

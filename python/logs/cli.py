@@ -45,14 +45,20 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The parser of ``python -m logs``. Only the module of ``command`` (every module when it is None) is
+    imported and gives its sub-parser options: a process loads what its command uses (``localize`` does not
+    load mapping's scipy, about 40 MB resident); the others keep their one-line help."""
     parser = Parser(prog="python -m logs", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=Parser)
     for name, (module_name, help_text) in COMMANDS.items():
+        if command is not None and name != command:
+            sub.add_parser(name, help=help_text, description=help_text)
+            continue
         module = importlib.import_module(module_name)
-        command = sub.add_parser(name, help=help_text, description=(module.__doc__ or help_text).strip())
-        module.add_arguments(command)
-        command.set_defaults(run=module.run)
+        sub_parser = sub.add_parser(name, help=help_text, description=(module.__doc__ or help_text).strip())
+        module.add_arguments(sub_parser)
+        sub_parser.set_defaults(run=module.run)
     return parser
 
 
@@ -62,7 +68,9 @@ def _terminate(signum: int, frame: FrameType | None) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     try:
-        args, unknown = build_parser().parse_known_args(argv)
+        words = sys.argv[1:] if argv is None else argv
+        command = words[0] if words and words[0] in COMMANDS else ""  # "": no command module is needed
+        args, unknown = build_parser(command).parse_known_args(argv)
     except SystemExit as done:  # --help, or a bad option (already reported in one line)
         return done.code if isinstance(done.code, int) else 2
     if unknown:
