@@ -62,7 +62,8 @@ def main() -> None:
         "--refine-variant",
         action="append",
         default=[],
-        help="NAME:key=value,... another RGB refinement with these RefineOptions settings (repeatable)",
+        help="NAME:key=value,... another refinement (RGB; RGB-D with depth=1) with these RefineOptions "
+        "settings (repeatable)",
     )
     parser.add_argument("--no-align", action="store_true", help="report the map-frame poses too")
     parser.add_argument("--limit", type=int)
@@ -87,8 +88,13 @@ def main() -> None:
             for text in args.refine_variant:
                 name, _, settings = text.partition(":")
                 kv = dict(item.split("=") for item in filter(None, settings.split(",")))
+                with_depth = kv.pop("depth", "0") == "1"  # `depth=1`: an RGB-D refinement (needs --depth)
                 changed.append(
-                    (f"RGB {name}", False, {k: int(v) if v.isdigit() else float(v) for k, v in kv.items()})
+                    (
+                        f"{'RGB-D' if with_depth else 'RGB'} {name}",
+                        with_depth,
+                        {k: int(v) if v.isdigit() else float(v) for k, v in kv.items()},
+                    )
                 )
             if args.depth:
                 for weight in filter(None, args.lambda_geo.split(",")):

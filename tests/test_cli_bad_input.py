@@ -825,3 +825,23 @@ def test_a_signal_ends_with_one_line_and_its_status(world, tmp_path, signum, sta
     assert proc.returncode == status, text
     assert lines[-1] == f"logs map: {word}", text
     assert "Traceback" not in text and "***" not in text, text
+
+
+def test_a_checkpoint_keeps_the_views_exposures_and_refuses_damaged_ones(world, tmp_path):
+    from logs.datasets import load_dataset, select_split
+    from logs.mapdir import Map
+
+    config = MapConfig(iterations=40, downscale=8, pseudo_views_per_pair=0, exposure_lr=1e-3)
+    mapping, _ = select_split(load_dataset(world.dataset, "7scenes"))
+    fingerprint = run_fingerprint(world.dataset, "7scenes", {}, mapping, config)
+    checkpoint = tmp_path / "checkpoint"
+    checkpoint.mkdir()
+    exposures = [(0.01 * k, -0.002 * k) for k in range(len(mapping))]
+    save_checkpoint(checkpoint, Map.load(world.map_dir).gaussians, 30, fingerprint, exposures)
+    iteration, _, loaded = load_checkpoint(checkpoint, fingerprint, 40)
+    assert iteration == 30 and loaded == exposures
+    state = json.loads((checkpoint / "state.json").read_text())
+    state["exposures"] = [[0.1]]
+    (checkpoint / "state.json").write_text(json.dumps(state))
+    with pytest.raises(InputError, match="damaged exposures"):
+        load_checkpoint(checkpoint, fingerprint, 40)

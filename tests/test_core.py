@@ -220,3 +220,24 @@ def test_trainer_reports_steps_and_stops_when_the_callback_says(camera, room):
     reports = trainer.run(10, callback=lambda r: seen.append(r.iteration) or len(seen) < 2)
     assert [r.iteration for r in reports] == seen == [4, 5] and trainer.iteration == 5
     assert len(trainer.run(10)) == 1 and trainer.iteration == trainer.iterations == 6
+
+
+def test_exposure_compensation_learns_a_darker_views_gain(camera, room):
+    # Two views of the same pose, one shown 20 % darker: with exposure compensation the darker view's gain
+    # ends below the other's (the mean stays zero); without it there are no exposures.
+    color = _core.render(room, camera, np.eye(4)).color
+    views = [_core.TrainView(camera, np.eye(4), color), _core.TrainView(camera, np.eye(4), 0.8 * color)]
+    plain = _core.Trainer(room, views, config=_core.TrainConfig(iterations=4))
+    assert plain.exposures is None
+    with pytest.raises(InputError, match="exposure compensation is off"):
+        _core.Trainer(room, views, config=_core.TrainConfig(iterations=4), exposures=[(0.0, 0.0)] * 2)
+    config = _core.TrainConfig(iterations=60, densify_from=100, densify_until=100, exposure_lr=1e-2)
+    with pytest.raises(InputError, match="1 exposures given for 2 training views"):
+        _core.Trainer(room, views, config=config, exposures=[(0.0, 0.0)])
+    trainer = _core.Trainer(room, views, config=config)
+    trainer.run(60)
+    (a0, b0), (a1, b1) = trainer.exposures
+    render = _core.render(trainer.gaussians, camera, np.eye(4)).color
+    shown = [float(np.mean(np.exp(a) * render + b)) for a, b in trainer.exposures]
+    assert a1 < a0 and b1 < b0 and shown[1] < shown[0] - 0.05 * float(np.mean(color)), trainer.exposures
+    assert abs(a0 + a1) < 1e-5 and abs(b0 + b1) < 1e-5

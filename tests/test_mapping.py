@@ -136,14 +136,14 @@ def test_resume_continues_from_the_checkpoint(tmp_path, monkeypatch):
     config = MapConfig(iterations=120, downscale=8, pseudo_views_per_pair=0, checkpoint_every=50)
     real_train, real_save = mapping.train, mapping.save_checkpoint
 
-    def interrupted(gaussians, views, cfg, workdir, start=0, fingerprint=None):
+    def interrupted(gaussians, views, cfg, workdir, start=0, fingerprint=None, exposures=None):
         # Train towards 120 iterations, die like a killed process after the checkpoint at 50.
         def stop_after_checkpoint(*args):
             real_save(*args)
             raise KeyboardInterrupt
 
         monkeypatch.setattr(mapping, "save_checkpoint", stop_after_checkpoint)
-        real_train(gaussians, views, cfg, workdir, start, fingerprint)
+        real_train(gaussians, views, cfg, workdir, start, fingerprint, exposures)
 
     monkeypatch.setattr(mapping, "train", interrupted)
     with pytest.raises(KeyboardInterrupt):

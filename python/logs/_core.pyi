@@ -379,6 +379,7 @@ class TrainConfig:
         opacity_lr: float | None = None,
         scaling_lr: float | None = None,
         rotation_lr: float | None = None,
+        exposure_lr: float | None = None,
         seed: int | None = None,
     ) -> TrainConfig: ...
     def as_dict(self) -> dict[str, Any]: ...
@@ -412,6 +413,7 @@ class TrainConfig:
     opacity_lr: float
     scaling_lr: float
     rotation_lr: float
+    exposure_lr: float
     seed: int
 
 @final
@@ -447,6 +449,7 @@ class Trainer:
         config: TrainConfig | None = None,
         *,
         start_iteration: int = 0,
+        exposures: Sequence[tuple[float, float]] | None = None,
     ) -> Trainer: ...
     def run(self, n: int, callback: Callable[[StepReport], bool | None] | None = None) -> list[StepReport]:
         """Up to `n` iterations; `callback` returning False stops the chunk (raising stops and re-raises)."""
@@ -461,6 +464,10 @@ class Trainer:
     def config(self) -> TrainConfig: ...
     @property
     def extent(self) -> float: ...
+    @property
+    def exposures(self) -> list[tuple[float, float]] | None:
+        """Each training view's exposure (a, b), or None when exposure compensation is off."""
+        ...
 
 def make_pseudo_views(
     poses: Sequence[npt.ArrayLike], k: int

@@ -89,6 +89,9 @@ class MapConfig:
     # redkitchen, 10 views: 786 SfM points -> 18k; PnP on the validation queries 3.39 cm / 1.58° -> 2.40 / 0.95.
     map_depth_points: bool = True
     max_gaussians: int = 400_000  # density control stops growing the map here (memory and speed on a CPU)
+    # Per-view exposure compensation: each view's loss compares e^a·render + b, its (a, b) learnt at this
+    # rate (0 = off, as 3DGS), so the map's colours need not absorb each view's auto-exposure.
+    exposure_lr: float = 0.0
     seed: int = 0
     train: dict = field(default_factory=dict)  # extra settings of logs._core.TrainConfig (checked by check())
 
@@ -108,6 +111,7 @@ class MapConfig:
             ("max_gaussians", self.max_gaussians >= 1, ">= 1"),
             ("init_stride", self.init_stride >= 0, ">= 0"),
             ("mvs_confidence", 0.0 <= self.mvs_confidence <= 1.0, "in [0, 1]"),
+            ("exposure_lr", np.isfinite(self.exposure_lr) and self.exposure_lr >= 0, "a finite number >= 0"),
         ]
         for name, ok, rule in rules:
             if not ok:
@@ -139,6 +143,7 @@ class MapConfig:
             "sh_increase_every": max(1, min(1000, it // 6)),
             "max_gaussians": self.max_gaussians,
             "lambda_depth": self.lambda_depth,
+            "exposure_lr": self.exposure_lr,
             "seed": self.seed,
         }
         options.update(self.train)
@@ -328,8 +333,10 @@ def train(
     workdir: Path,
     start: int = 0,
     fingerprint: dict | None = None,
+    exposures: list[tuple[float, float]] | None = None,
 ) -> tuple[_core.Gaussians, dict]:
-    """Run the trainer with a progress bar, checkpointing into `workdir/checkpoint` (`save_checkpoint`)."""
+    """Run the trainer with a progress bar, checkpointing into `workdir/checkpoint` (`save_checkpoint`);
+    ``exposures``: the views' (a, b) a resumed run continues from."""
     train_views = [
         _core.TrainView(camera_of(v.intrinsics), v.frame.cam_from_world, v.color, v.depth, v.prior)
         for v in views
@@ -338,7 +345,12 @@ def train(
     settings = config.trainer_options()
     options = settings | {"start_iteration": start}
     trainer = _core.Trainer(
-        gaussians, train_views, pseudo, _core.TrainConfig(**settings), start_iteration=start
+        gaussians,
+        train_views,
+        pseudo,
+        _core.TrainConfig(**settings),
+        start_iteration=start,
+        exposures=exposures,
     )
     ckpt = workdir / CHECKPOINT
     ckpt.mkdir(exist_ok=True)
@@ -353,7 +365,9 @@ def train(
             bar.update(len(reports))
             bar.set_postfix(loss=f"{last.loss:.4f}", gaussians=last.num_gaussians)
             if trainer.iteration % config.checkpoint_every < chunk or trainer.iteration == trainer.iterations:
-                save_checkpoint(ckpt, trainer.gaussians, trainer.iteration, fingerprint or {})
+                save_checkpoint(
+                    ckpt, trainer.gaussians, trainer.iteration, fingerprint or {}, trainer.exposures
+                )
     seconds = time.perf_counter() - started
     done = trainer.iteration - start
     stats = {
@@ -364,25 +378,37 @@ def train(
         "pseudo_views": len(pseudo),
         "options": options,
     }
+    if trainer.exposures is not None:  # per mapping view, in their order: what each view's loss compared
+        stats["exposures"] = [[float(a), float(b)] for a, b in trainer.exposures]
     return trainer.gaussians, stats
 
 
-def save_checkpoint(folder: Path, gaussians: _core.Gaussians, iteration: int, fingerprint: dict) -> None:
-    """Gaussians as ``gaussians-<iteration>.ply``, then ``state.json`` naming it (so the pair always matches),
-    then the older PLY is removed."""
+def save_checkpoint(
+    folder: Path,
+    gaussians: _core.Gaussians,
+    iteration: int,
+    fingerprint: dict,
+    exposures: list[tuple[float, float]] | None = None,
+) -> None:
+    """Gaussians as ``gaussians-<iteration>.ply``, then ``state.json`` naming it (so the pair always matches)
+    with the views' exposures, then the older PLY is removed."""
     ply = folder / f"gaussians-{iteration:06d}.ply"
     gaussians.save(ply)
-    write_json(
-        folder / CHECKPOINT_STATE, {"iteration": iteration, "gaussians": ply.name, "settings": fingerprint}
-    )
+    state = {"iteration": iteration, "gaussians": ply.name, "settings": fingerprint}
+    if exposures is not None:
+        state["exposures"] = [[float(a), float(b)] for a, b in exposures]
+    write_json(folder / CHECKPOINT_STATE, state)
     for old in folder.glob("gaussians-*.ply"):
         if old != ply:
             old.unlink(missing_ok=True)
 
 
-def load_checkpoint(folder: Path, fingerprint: dict, iterations: int) -> tuple[int, _core.Gaussians] | None:
-    """(iteration, Gaussians) of the checkpoint in ``folder``, or None when there is none; a checkpoint made
-    with other settings or inputs, or past ``iterations``, is refused naming the difference."""
+def load_checkpoint(
+    folder: Path, fingerprint: dict, iterations: int
+) -> tuple[int, _core.Gaussians, list[tuple[float, float]] | None] | None:
+    """(iteration, Gaussians, the views' exposures or None) of the checkpoint in ``folder``, or None when
+    there is none; a checkpoint made with other settings or inputs, or past ``iterations``, is refused naming
+    the difference."""
     state_path = folder / CHECKPOINT_STATE
     if not state_path.is_file():
         return None
@@ -409,7 +435,16 @@ def load_checkpoint(folder: Path, fingerprint: dict, iterations: int) -> tuple[i
         raise InputError(
             f"--resume: the checkpoint is at iteration {iteration}, past --iterations {iterations}"
         )
-    return iteration, _core.Gaussians.load(folder / str(state["gaussians"]))
+    exposures = state.get("exposures")
+    if exposures is not None:
+        pairs = isinstance(exposures, list) and all(
+            isinstance(e, list) and len(e) == 2 and all(isinstance(x, float | int) for x in e)
+            for e in exposures
+        )
+        if not pairs:
+            raise InputError(f"{state_path}: damaged exposures; remove {folder.parent} to start over")
+        exposures = [(float(a), float(b)) for a, b in exposures]
+    return iteration, _core.Gaussians.load(folder / str(state["gaussians"])), exposures
 
 
 def _jsonable(value: object) -> object:
@@ -496,8 +531,9 @@ def build_map(
     t0 = time.perf_counter()
     (work / CHECKPOINT).mkdir(exist_ok=True)
     resumed = load_checkpoint(checkpoint, fingerprint, config.iterations) if resume else None
+    exposures = None
     if resumed is not None:
-        start, gaussians = resumed
+        start, gaussians, exposures = resumed
         print(f"resuming from iteration {start}")
     else:
         dense = grid_depth_points(views, config.init_stride) if config.init_stride > 0 else None
@@ -505,7 +541,7 @@ def build_map(
     initial_psnr = mean_psnr(gaussians, views) if start == 0 else None
     timings["load"] = time.perf_counter() - t0
 
-    gaussians, train_stats = train(gaussians, views, config, work, start, fingerprint)
+    gaussians, train_stats = train(gaussians, views, config, work, start, fingerprint, exposures)
     timings["train"] = train_stats["seconds"]
 
     t0 = time.perf_counter()

@@ -202,6 +202,7 @@ train_config! {
     opacity_lr, set_opacity_lr: f64=> opacity_lr;
     scaling_lr, set_scaling_lr: f64=> scaling_lr;
     rotation_lr, set_rotation_lr: f64=> rotation_lr;
+    exposure_lr, set_exposure_lr: f64=> exposure_lr;
     seed, set_seed: u64=> seed;
 }
 
@@ -262,7 +263,8 @@ impl PyStepReport {
 }
 
 /// Optimises a Gaussian map on training views (see `logs_core::train`), driven in chunks (`run`) so progress
-/// shows and Ctrl-C is honoured between chunks. `start_iteration`: the count a resumed run continues from.
+/// shows and Ctrl-C is honoured between chunks. `start_iteration`: the count a resumed run continues from;
+/// `exposures`: its views' `(a, b)` (with `exposure_lr > 0`).
 #[pyclass(name = "Trainer", module = "logs._core")]
 pub struct PyTrainer {
     inner: Trainer,
@@ -271,7 +273,7 @@ pub struct PyTrainer {
 #[pymethods]
 impl PyTrainer {
     #[new]
-    #[pyo3(signature = (gaussians, views, pseudo_views=None, config=None, *, start_iteration=0))]
+    #[pyo3(signature = (gaussians, views, pseudo_views=None, config=None, *, start_iteration=0, exposures=None))]
     fn new(
         py: Python<'_>,
         gaussians: &PyGaussians,
@@ -279,11 +281,15 @@ impl PyTrainer {
         pseudo_views: Option<Vec<PyRef<'_, PyPseudoTarget>>>,
         config: Option<PyRef<'_, PyTrainConfig>>,
         start_iteration: u64,
+        exposures: Option<Vec<[f32; 2]>>,
     ) -> PyResult<Self> {
         let views = views.iter().map(|v| v.inner.clone()).collect();
         let pseudo = pseudo_views.unwrap_or_default().iter().map(|v| v.inner.clone()).collect();
         let config = config.map_or_else(TrainConfig::default, |c| c.inner.clone());
         let mut inner = Trainer::new((*gaussians.inner).clone(), views, pseudo, config).py_err(py)?;
+        if let Some(values) = exposures {
+            inner = inner.with_exposures(values).py_err(py)?;
+        }
         inner.iteration = start_iteration;
         Ok(Self { inner })
     }
@@ -343,6 +349,13 @@ impl PyTrainer {
     #[getter]
     fn extent(&self) -> f64 {
         self.inner.extent
+    }
+
+    /// Each training view's exposure `(a, b)` (its loss compares `e^a·render + b`), or None when exposure
+    /// compensation is off.
+    #[getter]
+    fn exposures(&self) -> Option<Vec<(f32, f32)>> {
+        self.inner.exposures().map(|e| e.iter().map(|&[a, b]| (a, b)).collect())
     }
 }
 

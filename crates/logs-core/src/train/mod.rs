@@ -7,12 +7,16 @@
 //! extent). Every `pseudo_every` iterations one pseudo view (an interpolated pose with a depth prior) adds
 //! the Pearson loss only. Density control runs every `densify_every` iterations inside
 //! `[densify_from, densify_until)`, opacities are reset every `opacity_reset_every`, and the evaluated SH
-//! degree rises by one every `sh_increase_every` up to the map's degree. D is `Σ z·α·T` as rendered.
+//! degree rises by one every `sh_increase_every` up to the map's degree. D is `Σ z·α·T` as rendered. With
+//! `exposure_lr > 0` each view's colour loss compares `e^{a_k}·C + b_k` of the render, its `(a_k, b_k)`
+//! optimised along ([`exposure`]); with 0 (the default) the render itself, as 3DGS.
 //!
 //! - [`densify`]: clone / split / prune and opacity reset.
+//! - [`exposure`]: per-view exposure compensation.
 //! - [`pseudo_views`]: the shortest-path ordering of the mapping poses and the interpolated pseudo views.
 
 pub mod densify;
+pub mod exposure;
 pub mod pseudo_views;
 
 use crate::camera::Camera;
@@ -25,6 +29,7 @@ use crate::rng::Rng;
 use crate::se3::Pose;
 use crate::{input_error, Result};
 use densify::{densify_and_prune, reset_opacity, DensifyConfig, DensifyReport, DensifyStats};
+use exposure::Exposures;
 
 /// One posed training image. Images are `[H, W, 3]` in [0, 1]; depths `[H, W]` in metres, 0 = invalid.
 #[derive(Clone, Debug)]
@@ -64,6 +69,8 @@ pub struct TrainConfig {
     pub opacity_lr: f64,
     pub scaling_lr: f64,
     pub rotation_lr: f64,
+    /// Learning rate of the per-view exposures `(a, b)` (0 = no exposure compensation).
+    pub exposure_lr: f64,
     pub seed: u64,
 }
 
@@ -88,6 +95,7 @@ impl Default for TrainConfig {
             opacity_lr: lr_3dgs::OPACITY,
             scaling_lr: lr_3dgs::SCALING,
             rotation_lr: lr_3dgs::ROTATION,
+            exposure_lr: 0.0,
             seed: 0,
         }
     }
@@ -120,6 +128,8 @@ pub struct Trainer {
     rng: Rng,
     order: Vec<usize>,
     ssim: SsimWorkspace<f32>,
+    /// With `exposure_lr > 0`.
+    exposures: Option<Exposures>,
 }
 
 /// 3DGS's scene extent from the camera centres.
@@ -162,6 +172,7 @@ impl Trainer {
             ("lambda_depth", config.lambda_depth),
             ("lambda_pearson", config.lambda_pearson),
             ("lambda_dssim", config.lambda_dssim),
+            ("exposure_lr", config.exposure_lr),
         ] {
             if !(value.is_finite() && value >= 0.0) {
                 return Err(input_error!("{name} must be a finite number >= 0, got {value}"));
@@ -191,6 +202,9 @@ impl Trainer {
         adam.add_group(AdamGroup::new("sh", n, k3, config.sh_lr, cfg)?.with_column_scales(sh_scales)?)?;
         let position_lr =
             ExponentialLr::new(config.position_lr.0 * extent, config.position_lr.1 * extent, config.iterations.max(1))?;
+        let exposures = (config.exposure_lr > 0.0)
+            .then(|| Exposures::new(vec![[0.0; 2]; views.len()], config.exposure_lr))
+            .transpose()?;
         Ok(Self {
             stats: DensifyStats::new(n),
             rng: Rng::new(config.seed),
@@ -203,8 +217,27 @@ impl Trainer {
             position_lr,
             order: Vec::new(),
             ssim: SsimWorkspace::new(),
+            exposures,
             config,
         })
+    }
+
+    /// Start the views' exposures at `values` (one `(a, b)` per view: a resumed run); an input error without
+    /// exposure compensation or for another number of views.
+    pub fn with_exposures(mut self, values: Vec<[f32; 2]>) -> Result<Self> {
+        if self.exposures.is_none() {
+            return Err(input_error!("exposures given, but exposure compensation is off (exposure_lr = 0)"));
+        }
+        if values.len() != self.views.len() {
+            return Err(input_error!("{} exposures given for {} training views", values.len(), self.views.len()));
+        }
+        self.exposures = Some(Exposures::new(values, self.config.exposure_lr)?);
+        Ok(self)
+    }
+
+    /// The views' `(a, b)`, when exposure compensation is on.
+    pub fn exposures(&self) -> Option<&[[f32; 2]]> {
+        self.exposures.as_ref().map(Exposures::values)
     }
 
     fn next_view(&mut self) -> usize {
@@ -227,23 +260,27 @@ impl Trainer {
         RenderSettings { background: self.config.background, sh_degree_limit, ..Default::default() }
     }
 
-    /// Render view `k` (a training view) and return its loss terms and the parameter gradients.
-    fn view_gradients(&mut self, k: usize) -> Result<(f64, f64, GaussianGrads)> {
+    /// Render view `k` (a training view) and return its loss terms, the parameter gradients and those of the
+    /// view's exposure (when on).
+    fn view_gradients(&mut self, k: usize) -> Result<(f64, f64, GaussianGrads, Option<[f64; 2]>)> {
         let settings = self.settings();
         let view = &self.views[k];
         let (w, h) = (view.camera.width as usize, view.camera.height as usize);
         let (images, state) = render(&self.gaussians, &view.camera, &view.cam_from_world, &settings);
         let weights = ColorWeights { l1: 1.0 - self.config.lambda_dssim, dssim: self.config.lambda_dssim };
         let mut v_color = vec![0.0f32; 3 * w * h];
+        let exposure = self.exposures.as_ref().map(|e| e.of(k));
+        let exposed = exposure.map(|ab| exposure::apply(&images.color, ab));
         let color = color_loss(
             &mut self.ssim,
             Dims::new(w, h, 3),
-            &images.color,
+            exposed.as_deref().unwrap_or(&images.color),
             &view.color,
             None,
             weights,
             Grad::Set(&mut v_color),
         )?;
+        let v_exposure = exposure.map(|ab| exposure::backward(&images.color, &mut v_color, ab));
         let mut loss = color.total;
         let mut v_depth = vec![0.0f32; w * h];
         let mut has_depth = false;
@@ -265,7 +302,7 @@ impl Trainer {
         let sg = crate::grad::rasterize::rasterize_backward(&state, &cot);
         self.stats.add_view(&state.splats, &sg.v_mean2d, view.camera.width, view.camera.height);
         let (grads, _) = crate::grad::project::project_backward(&self.gaussians, &state, &sg);
-        Ok((loss, color.l1, grads))
+        Ok((loss, color.l1, grads, v_exposure))
     }
 
     /// Gradients of the Pearson loss on one pseudo view.
@@ -289,7 +326,7 @@ impl Trainer {
     /// One training iteration.
     pub fn step(&mut self) -> Result<StepReport> {
         let k = self.next_view();
-        let (loss, l1, mut grads) = self.view_gradients(k)?;
+        let (loss, l1, mut grads, v_exposure) = self.view_gradients(k)?;
         let it = self.iteration + 1;
         if it.is_multiple_of(self.config.pseudo_every) {
             if let Some(extra) = self.pseudo_gradients()? {
@@ -303,6 +340,9 @@ impl Trainer {
         self.adam.step("quats", g.quats.as_flattened_mut(), grads.v_quats.as_flattened())?;
         self.adam.step("raw_opacities", &mut g.raw_opacities, &grads.v_raw_opacities)?;
         self.adam.step("sh", &mut g.sh, &grads.v_sh)?;
+        if let (Some(exposures), Some(v)) = (self.exposures.as_mut(), v_exposure) {
+            exposures.step(k, v)?;
+        }
         self.iteration = it;
 
         let cfg = &self.config;
