@@ -4,6 +4,8 @@
 //! # Contract
 //! - Only decreasing steps are taken, so the iterate a level ends on is its best one.
 //! - Every step tried is recorded and shown to the observer; a `Stop` ends the level after that step.
+//! - The normal equations at the iterate a level ends on are returned only when asked for (the last level:
+//!   the pose covariance); a coarse level does not make them, since the next level starts its own.
 
 use nalgebra::Matrix6;
 
@@ -42,6 +44,7 @@ pub(super) fn run_gauss_newton(
     start_state: RenderState,
     options: &RefineOptions,
     steps: &mut Steps,
+    final_normal_equations: bool,
 ) -> Result<LevelRun> {
     let gn = &options.gauss_newton;
     let n = if options.optimize_brightness { 8 } else { 6 };
@@ -53,7 +56,8 @@ pub(super) fn run_gauss_newton(
     let (mut mu, mut nu) = (gn.initial_damping, 2.0);
     let mut rejections = 0;
     let mut converged = false;
-    for _ in 0..steps.budget(options.max_iterations) {
+    let budget = steps.budget(options.max_iterations);
+    for k in 0..budget {
         // Normalised like the cost.
         let (h, g) = (ne.h * inv, ne.g * inv);
         let Some(step) = damped_step(&h, &g, mu, n) else {
@@ -81,8 +85,12 @@ pub(super) fn run_gauss_newton(
             rejections = 0;
             let relative = decrease / current.cost.abs().max(1e-300);
             current = candidate;
+            let done = step_norm < gn.min_step || relative < gn.min_relative_decrease;
+            if !final_normal_equations && (done || !go_on || k + 1 == budget) {
+                return Ok(LevelRun { best: current, converged: done, normal_equations: None });
+            }
             ne = objective.normal_equations(gaussians, &current, &candidate_state)?;
-            if step_norm < gn.min_step || relative < gn.min_relative_decrease {
+            if done {
                 converged = true;
                 break;
             }

@@ -238,7 +238,9 @@ pub fn refine_observed(
             continue;
         }
         let run = match options.optimizer {
-            Optimizer::GaussNewton => run_gauss_newton(gaussians, &objective, start, state, options, &mut steps)?,
+            Optimizer::GaussNewton => {
+                run_gauss_newton(gaussians, &objective, start, state, options, &mut steps, index == 0)?
+            }
             Optimizer::Adam => run_adam(gaussians, &objective, start, state, options, &mut steps)?,
         };
         (pose, a, b) = (run.best.pose, run.best.a, run.best.b);
