@@ -66,10 +66,12 @@ pub struct GaussNewtonOptions {
 
 impl Default for GaussNewtonOptions {
     fn default() -> Self {
-        // Stopping at a 0.1 mm / 0.006° step or a 0.1 % decrease: redkitchen validation queries (10- and
-        // 50-frame maps, scripts/bench_localize.py) kept their accuracy (medians within 0.04 cm / 0.03°) with
-        // 14-18 -> 9-10 iterations; the tighter 1e-6 / 1e-4 only polished below the map's own error.
-        Self { initial_damping: 1e-4, min_step: 1e-4, min_relative_decrease: 1e-3, max_rejections: 4 }
+        // Stopping at a 1 mm / 0.06° step or a 0.3 % decrease: on the redkitchen validation queries
+        // (scripts/bench_localize.py --depth, frames 10 mod 40) 1.92 -> 1.77 cm / 0.60 -> 0.59° on the 10-frame
+        // map and 0.78 / 0.25 unchanged on the 50-frame one, with 9 -> 6 and 8 -> 6 iterations (median; the
+        // steps shrink geometrically, each about half the one before, so the last ones polish far below the
+        // maps' own error). Before: 1e-4 / 1e-3 (and 1e-6 / 1e-4 before that).
+        Self { initial_damping: 1e-4, min_step: 1e-3, min_relative_decrease: 3e-3, max_rejections: 4 }
     }
 }
 
