@@ -11,7 +11,7 @@ for `q = i`).
 PnP does this implicitly: it triangulates with the given poses of the images it retrieved.
 
 - `map_optimal_poses`: at mapping time, refine every mapping view from its given pose against the finished
-  map (Gauss-Newton, default options, the training resolution). The map-optimal pose is a small correction:
+  map (Gauss-Newton, default options but a tighter stopping rule, the training resolution). The map-optimal pose is a small correction:
   a refinement that moves the view further than `MAX_OFFSET_DEPTH_FRACTION` of its median rendered depth or
   `MAX_OFFSET_DEG` has left the basin (a poorly constrained view of a small map drifts along a low-cost
   valley: 85 cm on a 6-view test map) and the given pose is kept.
@@ -67,7 +67,11 @@ def map_optimal_poses(
     indices of the views whose refinement moved too far (`MAX_OFFSET_DEPTH_FRACTION`, `MAX_OFFSET_DEG`) and
     keep their given pose."""
     out, kept = [], []
-    options = _core.RefineOptions(optimizer=_core.Optimizer.GAUSS_NEWTON)
+    # Tighter stopping than a query's (1 mm / 0.3 %): the anchors correct every query near them, and at mapping
+    # time the polish costs nothing measurable (the 50 redkitchen views: 37 s either way).
+    options = _core.RefineOptions(
+        optimizer=_core.Optimizer.GAUSS_NEWTON, min_step=1e-4, min_relative_decrease=1e-3
+    )
     for i, (camera, color, pose) in enumerate(zip(cameras, colors, poses, strict=True)):
         given = np.asarray(pose, dtype=np.float64)
         result = _core.refine_pose(gaussians, camera, color, given, options=options)
