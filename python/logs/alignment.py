@@ -11,8 +11,8 @@ for `q = i`).
 PnP does this implicitly: it triangulates with the given poses of the images it retrieved.
 
 - `map_optimal_poses`: at mapping time, refine every mapping view from its given pose against the finished
-  map (Gauss-Newton, default options but a tighter stopping rule, the training resolution). The map-optimal pose is a small correction:
-  a refinement that moves the view further than `MAX_OFFSET_DEPTH_FRACTION` of its median rendered depth or
+  map (Gauss-Newton, default options but a tighter stopping rule, the training resolution). The map-optimal
+  pose is a small correction: a refinement that moves the view further than `MAX_OFFSET_DEPTH_FRACTION` of its median rendered depth or
   `MAX_OFFSET_DEG` has left the basin (a poorly constrained view of a small map drifts along a low-cost
   valley: 85 cm on a 6-view test map) and the given pose is kept.
 - `align_pose`: at localization time, take the `k` anchors (mapping views with both poses) nearest to the
