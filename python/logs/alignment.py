@@ -12,9 +12,9 @@ PnP does this implicitly: it triangulates with the given poses of the images it 
 
 - `map_optimal_poses`: at mapping time, refine every mapping view from its given pose against the finished
   map (Gauss-Newton, default options but a tighter stopping rule, the training resolution). The map-optimal
-  pose is a small correction: a refinement that moves the view further than `MAX_OFFSET_DEPTH_FRACTION` of its median rendered depth or
-  `MAX_OFFSET_DEG` has left the basin (a poorly constrained view of a small map drifts along a low-cost
-  valley: 85 cm on a 6-view test map) and the given pose is kept.
+  pose is a small correction: a refinement that moves the view further than `MAX_OFFSET_DEPTH_FRACTION` of its
+  median rendered depth or `MAX_OFFSET_DEG` has left the basin (a poorly constrained view of a small map drifts
+  along a low-cost valley: 85 cm on a 6-view test map) and the given pose is kept.
 - `align_pose`: at localization time, take the `k` anchors (mapping views with both poses) nearest to the
   refined pose among those looking within `max_angle_deg` of its direction, and average their corrections in
   the tangent space at `T̂_q` with weights `1 / (distance + ε)` (`ε`: a tenth of the median spacing of the
