@@ -59,9 +59,13 @@ fn run() -> Result<(), String> {
     let project_ms = mean_ms(|| project::project(&g, &camera, &pose, &settings));
     let bin_ms = mean_ms(|| tiles::bin(&splats, &camera));
     let rasterize_ms = mean_ms(|| rasterize::rasterize(&splats, &bins, &camera, settings.background));
+    let prepared = project::Prepared::new(&g);
+    let prepare_ms = mean_ms(|| project::Prepared::new(&g));
+    let prepared_ms = mean_ms(|| project::project_prepared(&g, &prepared, &camera, &pose, &settings));
     println!(
         "{} Gaussians, {visible} visible, {} tile entries, {w}x{h}: project {project_ms:.2} ms, bin {bin_ms:.2} ms, \
-         rasterize {rasterize_ms:.2} ms",
+         rasterize {rasterize_ms:.2} ms; project with the view-independent part prepared {prepared_ms:.2} ms \
+         (preparing it: {prepare_ms:.2} ms, once per refinement)",
         g.len(),
         bins.ids.len()
     );

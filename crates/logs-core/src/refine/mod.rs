@@ -75,7 +75,8 @@ use std::time::Instant;
 
 use crate::camera::Camera;
 use crate::gaussians::Gaussians;
-use crate::render::{render, Images, RenderState};
+use crate::render::project::Prepared;
+use crate::render::{render_prepared, Images, RenderState};
 use crate::se3::Pose;
 use crate::{input_error, Result};
 use adam::run_adam;
@@ -101,13 +102,14 @@ fn take_init_render(
     init_state: &mut Option<RenderState>,
     init_images: &Images,
     gaussians: &Gaussians,
+    prepared: &Prepared,
     camera: &Camera,
     init: &Pose,
     options: &RefineOptions,
 ) -> (Images, RenderState) {
     match init_state.take() {
         Some(state) => (init_images.clone(), state),
-        None => render(gaussians, camera, init, &options.settings),
+        None => render_prepared(gaussians, prepared, camera, init, &options.settings),
     }
 }
 
@@ -183,11 +185,13 @@ pub fn refine_observed(
     }
     let n_params = if options.optimize_brightness { 8 } else { 6 };
 
+    // Every render of this refinement sees the same map: its view-independent projection is made once.
+    let prepared = Prepared::new(gaussians);
     // Full resolution, initial pose: the mask must not be empty.
     let full = Level::new(camera, query, 0, &options.mask)?;
-    let (init_images, init_state) = render(gaussians, camera, init, &options.settings);
+    let (init_images, init_state) = render_prepared(gaussians, &prepared, camera, init, &options.settings);
     let mut init_state = Some(init_state);
-    let init_objective = Objective::new(&full, &init_images.occupancy, options)?;
+    let init_objective = Objective::new(&full, &init_images.occupancy, options)?.with_prepared(&prepared);
     let mut result = RefineResult {
         cam_from_world: *init,
         a: 0.0,
@@ -213,9 +217,9 @@ pub fn refine_observed(
     for index in (0..options.pyramid_levels).rev() {
         let level = if index == 0 { full.clone() } else { Level::new(camera, query, index, &options.mask)? };
         let (mut images, mut state) = if index == 0 && pose == *init {
-            take_init_render(&mut init_state, &init_images, gaussians, camera, init, options)
+            take_init_render(&mut init_state, &init_images, gaussians, &prepared, camera, init, options)
         } else {
-            render(gaussians, &level.camera, &pose, &options.settings)
+            render_prepared(gaussians, &prepared, &level.camera, &pose, &options.settings)
         };
         if index == 0 && pose != *init {
             // Coarse levels optimise a biased objective (Gaussians much smaller than a coarse pixel render
@@ -224,10 +228,11 @@ pub fn refine_observed(
             let judge = init_objective.with_mask(common_mask(&init_objective.mask, &images.occupancy, options));
             if judge.count > 0 && judge.cost(&init_images, 0.0, 0.0) <= judge.cost(&images, a, b) {
                 (pose, a, b) = (*init, 0.0, 0.0);
-                (images, state) = take_init_render(&mut init_state, &init_images, gaussians, camera, init, options);
+                (images, state) =
+                    take_init_render(&mut init_state, &init_images, gaussians, &prepared, camera, init, options);
             }
         }
-        let objective = Objective::new(&level, &images.occupancy, options)?;
+        let objective = Objective::new(&level, &images.occupancy, options)?.with_prepared(&prepared);
         let cost = objective.cost(&images, a, b);
         let start = Evaluation { pose, a, b, images, cost };
         if objective.count == 0 {
@@ -278,7 +283,8 @@ pub fn refine_observed(
         let ne = if result.accepted {
             last.normal_equations
         } else {
-            let (images, state) = take_init_render(&mut init_state, &init_images, gaussians, camera, init, options);
+            let (images, state) =
+                take_init_render(&mut init_state, &init_images, gaussians, &prepared, camera, init, options);
             let start = Evaluation { pose: *init, a: 0.0, b: 0.0, images, cost: f64::NAN };
             Some(init_objective.normal_equations(gaussians, &start, &state)?)
         };

@@ -14,8 +14,9 @@ use rayon::prelude::*;
 use crate::gaussians::Gaussians;
 use crate::grad::{backward_pose, ImageCotangents};
 use crate::jacobian::for_each_tile;
+use crate::render::project::Prepared;
 use crate::render::project::TILE;
-use crate::render::{render, Images, RenderSettings, RenderState};
+use crate::render::{render, render_prepared, Images, RenderSettings, RenderState};
 use crate::se3::Pose;
 use crate::Result;
 
@@ -59,6 +60,8 @@ pub struct Objective<'a> {
     lambda_geo: f64,
     settings: RenderSettings,
     optimize_brightness: bool,
+    /// The map's view-independent projection, when the caller made it ([`Objective::with_prepared`]).
+    prepared: Option<&'a Prepared>,
 }
 
 /// `ρ(r)`, `ρ'(r)` and the IRLS weight `ρ'(r)/r`.
@@ -108,7 +111,14 @@ impl<'a> Objective<'a> {
             lambda_geo: options.lambda_geo,
             settings: options.settings,
             optimize_brightness: options.optimize_brightness,
+            prepared: None,
         })
+    }
+
+    /// Render with `prepared` (made for the Gaussians this objective is evaluated on): the same renders, with
+    /// the view-independent part of the projection not made again for each.
+    pub fn with_prepared(self, prepared: &'a Prepared) -> Self {
+        Self { prepared: Some(prepared), ..self }
     }
 
     /// The same objective with another mask (`[h, w]`).
@@ -168,7 +178,10 @@ impl<'a> Objective<'a> {
 
     /// Render `pose` at this level and evaluate `F`: the iterate and its render state.
     pub fn evaluate(&self, gaussians: &Gaussians, pose: &Pose, a: f64, b: f64) -> (Evaluation, RenderState) {
-        let (images, state) = render(gaussians, &self.level.camera, pose, &self.settings);
+        let (images, state) = match self.prepared {
+            Some(prepared) => render_prepared(gaussians, prepared, &self.level.camera, pose, &self.settings),
+            None => render(gaussians, &self.level.camera, pose, &self.settings),
+        };
         let cost = self.cost(&images, a, b);
         (Evaluation { pose: *pose, a, b, images, cost }, state)
     }

@@ -46,6 +46,29 @@ pub fn render(
     settings: &RenderSettings,
 ) -> (Images, RenderState) {
     let splats = project::project(gaussians, camera, cam_from_world, settings);
+    finish(splats, camera, cam_from_world, settings)
+}
+
+/// [`render`] with the view-independent part of the projection made once ([`project::Prepared`], for many
+/// renders of one map): the same images and state, bit for bit.
+pub fn render_prepared(
+    gaussians: &Gaussians,
+    prepared: &project::Prepared,
+    camera: &Camera,
+    cam_from_world: &Pose,
+    settings: &RenderSettings,
+) -> (Images, RenderState) {
+    let splats = project::project_prepared(gaussians, prepared, camera, cam_from_world, settings);
+    finish(splats, camera, cam_from_world, settings)
+}
+
+/// Bin and rasterize projected splats.
+fn finish(
+    splats: Vec<Splat>,
+    camera: &Camera,
+    cam_from_world: &Pose,
+    settings: &RenderSettings,
+) -> (Images, RenderState) {
     let bins = tiles::bin(&splats, camera);
     let out = rasterize::rasterize(&splats, &bins, camera, settings.background);
     let images = Images { color: out.color, depth: out.depth, occupancy: out.occupancy };

@@ -175,28 +175,19 @@ pub fn quat_to_rotation<T: RealField + Copy>(q: [T; 4]) -> Matrix3<T> {
     )
 }
 
-/// Project Gaussian `i`; `None` when it is culled by the near/far planes, a degenerate covariance, or an
-/// opacity too low to ever reach 1/255.
+/// `sigmoid(raw)`, the opacity of a raw opacity.
+#[inline(always)]
+fn sigmoid<T: RealField + Copy>(raw: T) -> T {
+    T::one() / (T::one() + (-raw).exp())
+}
+
+/// The view-independent frame of Gaussian `i`: `(‖q‖, q/‖q‖, R, exp(log_scales), Σ = R S Sᵀ Rᵀ)`.
 #[inline]
-pub fn intermediates<T: RealField + Copy>(
+#[allow(clippy::type_complexity)]
+fn local_covariance<T: RealField + Copy>(
     gaussians: &GaussianSet<T>,
     i: usize,
-    view: &View<T>,
-    settings: &RenderSettings,
-) -> Option<Intermediates<T>> {
-    let f = |x: f32| -> T { nalgebra::convert(x as f64) };
-    let m = gaussians.means[i];
-    let mean = Vector3::new(m[0], m[1], m[2]);
-    let p_cam = view.rotation * mean + view.translation;
-    let z = p_cam.z;
-    if z < f(settings.near) || z > f(settings.far) {
-        return None;
-    }
-    let opacity = T::one() / (T::one() + (-gaussians.raw_opacities[i]).exp());
-    if opacity < f(ALPHA_MIN) {
-        return None;
-    }
-
+) -> (T, [T; 4], Matrix3<T>, Vector3<T>, Matrix3<T>) {
     let q = gaussians.quats[i];
     let quat_norm = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
     let quat = q.map(|v| v / quat_norm);
@@ -204,8 +195,37 @@ pub fn intermediates<T: RealField + Copy>(
     let ls = gaussians.log_scales[i];
     let scales = Vector3::new(ls[0].exp(), ls[1].exp(), ls[2].exp());
     let rs = rot * Matrix3::from_diagonal(&scales);
-    let cov3d = rs * rs.transpose();
+    (quat_norm, quat, rot, scales, rs * rs.transpose())
+}
 
+/// What projecting a Gaussian computes from the view: all of [`Intermediates`] after `p_cam`, given its
+/// camera-space mean and world covariance.
+#[derive(Clone, Copy, Debug)]
+struct ViewTerms<T: RealField + Copy> {
+    tan_clamped: [T; 2],
+    tan_inside: [bool; 2],
+    jac: Matrix2x3<T>,
+    cov_cam: Matrix3<T>,
+    cov2d: Matrix2<T>,
+    conic: Matrix2<T>,
+    mean2d: [T; 2],
+    dir: [T; 3],
+    dir_len: T,
+    color_unclamped: [T; 3],
+}
+
+/// [`ViewTerms`] of Gaussian `i` with camera-space mean `p_cam` and world covariance `cov3d`; `None` for a
+/// degenerate screen covariance.
+#[inline]
+fn view_terms<T: RealField + Copy>(
+    gaussians: &GaussianSet<T>,
+    i: usize,
+    view: &View<T>,
+    settings: &RenderSettings,
+    p_cam: Vector3<T>,
+    cov3d: &Matrix3<T>,
+) -> Option<ViewTerms<T>> {
+    let z = p_cam.z;
     let clamp = |r: T, lim: (T, T)| -> (T, bool) {
         if r < -lim.0 {
             (-lim.0, false)
@@ -229,7 +249,8 @@ pub fn intermediates<T: RealField + Copy>(
     let conic = Matrix2::new(cov2d[(1, 1)], -cov2d[(0, 1)], -cov2d[(1, 0)], cov2d[(0, 0)]) / det;
     let mean2d = [view.fx * p_cam.x / z + view.cx, view.fy * p_cam.y / z + view.cy];
 
-    let offset = mean - view.center;
+    let m = gaussians.means[i];
+    let offset = Vector3::new(m[0], m[1], m[2]) - view.center;
     let dir_len = offset.norm();
     let dir = if dir_len > T::zero() {
         [offset.x / dir_len, offset.y / dir_len, offset.z / dir_len]
@@ -246,14 +267,7 @@ pub fn intermediates<T: RealField + Copy>(
             *out += *b * coeffs[3 * k + ch];
         }
     }
-
-    Some(Intermediates {
-        quat_norm,
-        quat,
-        rot,
-        scales,
-        cov3d,
-        p_cam,
+    Some(ViewTerms {
         tan_clamped: [tx, ty],
         tan_inside: [in_x, in_y],
         jac,
@@ -261,11 +275,102 @@ pub fn intermediates<T: RealField + Copy>(
         cov2d,
         conic,
         mean2d,
-        opacity,
         dir,
         dir_len,
         color_unclamped,
     })
+}
+
+/// Project Gaussian `i`; `None` when it is culled by the near/far planes, a degenerate covariance, or an
+/// opacity too low to ever reach 1/255.
+#[inline]
+pub fn intermediates<T: RealField + Copy>(
+    gaussians: &GaussianSet<T>,
+    i: usize,
+    view: &View<T>,
+    settings: &RenderSettings,
+) -> Option<Intermediates<T>> {
+    let f = |x: f32| -> T { nalgebra::convert(x as f64) };
+    let m = gaussians.means[i];
+    let p_cam = view.rotation * Vector3::new(m[0], m[1], m[2]) + view.translation;
+    let z = p_cam.z;
+    if z < f(settings.near) || z > f(settings.far) {
+        return None;
+    }
+    let opacity = sigmoid(gaussians.raw_opacities[i]);
+    if opacity < f(ALPHA_MIN) {
+        return None;
+    }
+    let (quat_norm, quat, rot, scales, cov3d) = local_covariance(gaussians, i);
+    let v = view_terms(gaussians, i, view, settings, p_cam, &cov3d)?;
+    Some(Intermediates {
+        quat_norm,
+        quat,
+        rot,
+        scales,
+        cov3d,
+        p_cam,
+        tan_clamped: v.tan_clamped,
+        tan_inside: v.tan_inside,
+        jac: v.jac,
+        cov_cam: v.cov_cam,
+        cov2d: v.cov2d,
+        conic: v.conic,
+        mean2d: v.mean2d,
+        opacity,
+        dir: v.dir,
+        dir_len: v.dir_len,
+        color_unclamped: v.color_unclamped,
+    })
+}
+
+/// The view-independent part of projecting each Gaussian of a map — its world covariance, opacity and largest
+/// variance — computed once for many views: a query's refinement renders the same map 10–20 times, and this
+/// part (a normalised quaternion, four exponentials, `R S Sᵀ Rᵀ`) is most of a visible Gaussian's projection.
+/// [`project_prepared`] with it gives exactly the splats of [`project`].
+#[derive(Clone, Debug)]
+pub struct Prepared {
+    /// Upper triangle `(00, 01, 02, 11, 12, 22)` of `Σ`.
+    cov3d: Vec<[f32; 6]>,
+    opacity: Vec<f32>,
+    /// `exp(2·max log scale)`, the bound [`surely_outside`] uses.
+    var_max: Vec<f32>,
+}
+
+impl Prepared {
+    pub fn new(gaussians: &Gaussians) -> Self {
+        let n = gaussians.len();
+        let cov3d = (0..n)
+            .into_par_iter()
+            .with_min_len(1024)
+            .map(|i| {
+                let c = local_covariance(gaussians, i).4;
+                [c[(0, 0)], c[(0, 1)], c[(0, 2)], c[(1, 1)], c[(1, 2)], c[(2, 2)]]
+            })
+            .collect();
+        let opacity = gaussians.raw_opacities.par_iter().with_min_len(4096).map(|&raw| sigmoid(raw)).collect();
+        let var_max = gaussians
+            .log_scales
+            .par_iter()
+            .with_min_len(4096)
+            .map(|ls| (2.0 * ls[0].max(ls[1]).max(ls[2])).exp())
+            .collect();
+        Self { cov3d, opacity, var_max }
+    }
+
+    /// Whether this was prepared for a map of `n` Gaussians.
+    pub fn len(&self) -> usize {
+        self.opacity.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.opacity.is_empty()
+    }
+
+    fn cov3d(&self, i: usize) -> Matrix3<f32> {
+        let [a, b, c, d, e, f] = self.cov3d[i];
+        Matrix3::new(a, b, c, b, d, e, c, e, f)
+    }
 }
 
 /// Side length of a square tile, in pixels.
@@ -293,16 +398,29 @@ fn surely_outside(
 ) -> bool {
     let m = gaussians.means[i];
     let p_cam = view.rotation * Vector3::new(m[0], m[1], m[2]) + view.translation;
+    let opacity = sigmoid(gaussians.raw_opacities[i]);
+    let ls = gaussians.log_scales[i];
+    let var_max = (2.0 * ls[0].max(ls[1]).max(ls[2])).exp();
+    surely_outside_at(p_cam, opacity, var_max, view, camera, settings)
+}
+
+/// [`surely_outside`] from the camera-space mean, the opacity and the largest variance.
+#[inline]
+fn surely_outside_at(
+    p_cam: Vector3<f32>,
+    opacity: f32,
+    var_max: f32,
+    view: &View<f32>,
+    camera: &Camera,
+    settings: &RenderSettings,
+) -> bool {
     let z = p_cam.z;
     if z < settings.near || z > settings.far {
         return true;
     }
-    let opacity = 1.0 / (1.0 + (-gaussians.raw_opacities[i]).exp());
     if opacity < ALPHA_MIN {
         return true;
     }
-    let ls = gaussians.log_scales[i];
-    let var_max = (2.0 * ls[0].max(ls[1]).max(ls[2])).exp();
     let tx = (p_cam.x / z).clamp(-view.lim_x.0, view.lim_x.1);
     let ty = (p_cam.y / z).clamp(-view.lim_y.0, view.lim_y.1);
     let (jx, jy) = (view.fx / z, view.fy / z);
@@ -357,11 +475,48 @@ fn splat_projected(
     let Some(it) = intermediates::<f32>(gaussians, i, view, settings) else {
         return Splat::default();
     };
+    splat_of(it.mean2d, &it.cov2d, &it.conic, it.p_cam.z, it.opacity, it.color_unclamped, camera)
+}
+
+/// [`splat`] with the view-independent part taken from `prepared`: the same splat, bit for bit.
+#[inline]
+fn splat_prepared(
+    gaussians: &Gaussians,
+    prepared: &Prepared,
+    i: usize,
+    view: &View<f32>,
+    camera: &Camera,
+    settings: &RenderSettings,
+) -> Splat {
+    let m = gaussians.means[i];
+    let p_cam = view.rotation * Vector3::new(m[0], m[1], m[2]) + view.translation;
+    let opacity = prepared.opacity[i];
+    if surely_outside_at(p_cam, opacity, prepared.var_max[i], view, camera, settings) {
+        return Splat::default();
+    }
+    // `intermediates`' own culls: `surely_outside_at` has made the near/far and opacity ones already.
+    let Some(v) = view_terms(gaussians, i, view, settings, p_cam, &prepared.cov3d(i)) else {
+        return Splat::default();
+    };
+    splat_of(v.mean2d, &v.cov2d, &v.conic, p_cam.z, opacity, v.color_unclamped, camera)
+}
+
+/// The splat of a projected Gaussian, or an empty one when its bounding box misses the image.
+#[inline]
+fn splat_of(
+    mean2d: [f32; 2],
+    cov2d: &Matrix2<f32>,
+    conic: &Matrix2<f32>,
+    depth: f32,
+    opacity: f32,
+    color_unclamped: [f32; 3],
+    camera: &Camera,
+) -> Splat {
     // Ellipse bounding box at the level set where opacity·G = 1/255.
-    let level = box_level(it.opacity);
-    let (ex, ey) = (box_half_width(level, it.cov2d[(0, 0)]), box_half_width(level, it.cov2d[(1, 1)]));
-    let [mx, my] = it.mean2d;
-    if box_misses_image(it.mean2d, [ex, ey], camera) {
+    let level = box_level(opacity);
+    let (ex, ey) = (box_half_width(level, cov2d[(0, 0)]), box_half_width(level, cov2d[(1, 1)]));
+    let [mx, my] = mean2d;
+    if box_misses_image(mean2d, [ex, ey], camera) {
         return Splat::default();
     }
     let tiles_x = camera.width.div_ceil(TILE);
@@ -372,11 +527,11 @@ fn splat_projected(
     let x1 = (((mx + ex) / tile).floor() as u32 + 1).min(tiles_x);
     let y1 = (((my + ey) / tile).floor() as u32 + 1).min(tiles_y);
     Splat {
-        mean2d: it.mean2d,
-        conic: [it.conic[(0, 0)], it.conic[(0, 1)], it.conic[(1, 1)]],
-        depth: it.p_cam.z,
-        opacity: it.opacity,
-        color: it.color_unclamped.map(|c| c.max(0.0)),
+        mean2d,
+        conic: [conic[(0, 0)], conic[(0, 1)], conic[(1, 1)]],
+        depth,
+        opacity,
+        color: color_unclamped.map(|c| c.max(0.0)),
         tiles: [x0, y0, x1, y1],
         extent: [ex, ey],
     }
@@ -389,6 +544,24 @@ pub fn project(gaussians: &Gaussians, camera: &Camera, cam_from_world: &Pose, se
         .into_par_iter()
         .with_min_len(1024)
         .map(|i| splat(gaussians, i, &view, camera, settings))
+        .collect()
+}
+
+/// [`project`] with the view-independent part from `prepared` (made by [`Prepared::new`] for these Gaussians):
+/// the same splats, bit for bit.
+pub fn project_prepared(
+    gaussians: &Gaussians,
+    prepared: &Prepared,
+    camera: &Camera,
+    cam_from_world: &Pose,
+    settings: &RenderSettings,
+) -> Vec<Splat> {
+    assert_eq!(prepared.len(), gaussians.len(), "Prepared made for another map");
+    let view = View::<f32>::new(camera, cam_from_world);
+    (0..gaussians.len())
+        .into_par_iter()
+        .with_min_len(1024)
+        .map(|i| splat_prepared(gaussians, prepared, i, &view, camera, settings))
         .collect()
 }
 
@@ -432,5 +605,30 @@ mod tests {
         // The test has teeth only if the early test does skip most of what the full projection culls.
         assert!(skipped > culled * 3 / 4, "skipped {skipped} of {culled} culled");
         assert!(culled < g.len(), "some Gaussians must be visible");
+    }
+
+    #[test]
+    fn prepared_projection_gives_the_same_splats_bit_for_bit() {
+        let (g, camera, _) = straddling_scene();
+        let prepared = Prepared::new(&g);
+        let settings = RenderSettings { sh_degree_limit: 2, ..Default::default() };
+        let turned = Pose::new(
+            nalgebra::Rotation3::from_euler_angles(0.1, -0.2, 0.05).into_inner(),
+            nalgebra::Vector3::new(0.3, -0.1, 0.2),
+        )
+        .unwrap();
+        for pose in [Pose::identity(), turned] {
+            let plain = project(&g, &camera, &pose, &settings);
+            let fast = project_prepared(&g, &prepared, &camera, &pose, &settings);
+            assert!(plain.iter().filter(|s| s.is_visible()).count() > 1000, "the test needs visible splats");
+            for (i, (a, b)) in plain.iter().zip(&fast).enumerate() {
+                // Compared as bits: equal floats are not enough for "the same render".
+                let bits = |s: &Splat| {
+                    let f = [s.mean2d[0], s.mean2d[1], s.conic[0], s.conic[1], s.conic[2], s.depth, s.opacity];
+                    (f.map(f32::to_bits), s.color.map(f32::to_bits), s.tiles, s.extent.map(f32::to_bits))
+                };
+                assert_eq!(bits(a), bits(b), "Gaussian {i}");
+            }
+        }
     }
 }
