@@ -45,8 +45,8 @@ _BLOCK = 128  # rows of the distance matrix held at once by `nearest_other_dista
 def nearest_other_distance(points: np.ndarray) -> np.ndarray:
     """``[N]``: the distance of each of ``[N, 3]`` points (N ≥ 2) to its nearest other point.
 
-    Brute force in blocks of rows (``3 · _BLOCK · N`` floats at once): a map's anchors are its mapping views, few enough
-    for that, and it keeps scipy (about 40 MB resident) out of the localization process."""
+    Brute force in blocks of rows (``3 · _BLOCK · N`` floats at once): a map's anchors are its mapping views,
+    few enough for that, and it keeps scipy (about 40 MB resident) out of the localization process."""
     points = np.asarray(points, dtype=np.float64)
     nearest = np.empty(len(points))
     for start in range(0, len(points), _BLOCK):

@@ -143,21 +143,18 @@ fn gaussian_tangents(gaussians: &Gaussians, i: usize, view: &View<f32>, state: &
 /// Per-splat pose tangents, `[N]` index-aligned with the Gaussians (zeros for culled splats).
 pub fn splat_tangents(gaussians: &Gaussians, state: &RenderState) -> Result<Vec<SplatTangents>> {
     crate::grad::check_gaussians(gaussians, state)?;
-    Ok(tangents_where(gaussians, state, |i| state.splats[i].is_visible()))
-}
-
-/// The tangents of the splats `wanted` says (zeros elsewhere).
-fn tangents_where(
-    gaussians: &Gaussians,
-    state: &RenderState,
-    wanted: impl Fn(usize) -> bool + Sync,
-) -> Vec<SplatTangents> {
     let view = View::<f32>::new(&state.camera, &state.cam_from_world);
-    (0..gaussians.len())
+    Ok((0..gaussians.len())
         .into_par_iter()
         .with_min_len(1024)
-        .map(|i| if wanted(i) { gaussian_tangents(gaussians, i, &view, state) } else { SplatTangents::default() })
-        .collect()
+        .map(|i| {
+            if state.splats[i].is_visible() {
+                gaussian_tangents(gaussians, i, &view, state)
+            } else {
+                SplatTangents::default()
+            }
+        })
+        .collect())
 }
 
 /// The tangents of the splats `used` marks, packed: splat `i`'s are `tangents[slots[i]]` (`slots` is

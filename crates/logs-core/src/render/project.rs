@@ -181,6 +181,19 @@ fn sigmoid<T: RealField + Copy>(raw: T) -> T {
     T::one() / (T::one() + (-raw).exp())
 }
 
+/// `exp(2·max log scale)`: the largest variance of a Gaussian's covariance (an eigenvalue of `Σ`).
+#[inline(always)]
+fn largest_variance(log_scales: [f32; 3]) -> f32 {
+    (2.0 * log_scales[0].max(log_scales[1]).max(log_scales[2])).exp()
+}
+
+/// Gaussian `i`'s mean in the camera: `p = W·μ + t`.
+#[inline(always)]
+fn camera_space_mean<T: RealField + Copy>(gaussians: &GaussianSet<T>, i: usize, view: &View<T>) -> Vector3<T> {
+    let m = gaussians.means[i];
+    view.rotation * Vector3::new(m[0], m[1], m[2]) + view.translation
+}
+
 /// The view-independent frame of Gaussian `i`: `(‖q‖, q/‖q‖, R, exp(log_scales), Σ = R S Sᵀ Rᵀ)`.
 #[inline]
 #[allow(clippy::type_complexity)]
@@ -291,8 +304,7 @@ pub fn intermediates<T: RealField + Copy>(
     settings: &RenderSettings,
 ) -> Option<Intermediates<T>> {
     let f = |x: f32| -> T { nalgebra::convert(x as f64) };
-    let m = gaussians.means[i];
-    let p_cam = view.rotation * Vector3::new(m[0], m[1], m[2]) + view.translation;
+    let p_cam = camera_space_mean(gaussians, i, view);
     let z = p_cam.z;
     if z < f(settings.near) || z > f(settings.far) {
         return None;
@@ -349,16 +361,11 @@ impl Prepared {
             })
             .collect();
         let opacity = gaussians.raw_opacities.par_iter().with_min_len(4096).map(|&raw| sigmoid(raw)).collect();
-        let var_max = gaussians
-            .log_scales
-            .par_iter()
-            .with_min_len(4096)
-            .map(|ls| (2.0 * ls[0].max(ls[1]).max(ls[2])).exp())
-            .collect();
+        let var_max = gaussians.log_scales.par_iter().with_min_len(4096).map(|&ls| largest_variance(ls)).collect();
         Self { cov3d, opacity, var_max }
     }
 
-    /// Whether this was prepared for a map of `n` Gaussians.
+    /// The number of Gaussians it was prepared for.
     pub fn len(&self) -> usize {
         self.opacity.len()
     }
@@ -396,12 +403,9 @@ fn surely_outside(
     camera: &Camera,
     settings: &RenderSettings,
 ) -> bool {
-    let m = gaussians.means[i];
-    let p_cam = view.rotation * Vector3::new(m[0], m[1], m[2]) + view.translation;
+    let p_cam = camera_space_mean(gaussians, i, view);
     let opacity = sigmoid(gaussians.raw_opacities[i]);
-    let ls = gaussians.log_scales[i];
-    let var_max = (2.0 * ls[0].max(ls[1]).max(ls[2])).exp();
-    surely_outside_at(p_cam, opacity, var_max, view, camera, settings)
+    surely_outside_at(p_cam, opacity, largest_variance(gaussians.log_scales[i]), view, camera, settings)
 }
 
 /// [`surely_outside`] from the camera-space mean, the opacity and the largest variance.
@@ -488,8 +492,7 @@ fn splat_prepared(
     camera: &Camera,
     settings: &RenderSettings,
 ) -> Splat {
-    let m = gaussians.means[i];
-    let p_cam = view.rotation * Vector3::new(m[0], m[1], m[2]) + view.translation;
+    let p_cam = camera_space_mean(gaussians, i, view);
     let opacity = prepared.opacity[i];
     if surely_outside_at(p_cam, opacity, prepared.var_max[i], view, camera, settings) {
         return Splat::default();
