@@ -26,19 +26,24 @@
 //! so every decision is the forward's.
 //!
 //! # Layout and speed
-//! Tiles run in parallel (rayon), each walking the forward's own tile list; inside a tile the 256 pixels are
-//! the pixels to differentiate (inside the image and the caller's mask) are packed in raster order into
-//! eight-lane groups (`wide::f32x8`, pixels across lanes), so the work follows the masked pixels; each pixel
-//! carries its 31 tangent accumulators (`T`, 6 of `dT`, 18 of `dC`, 6 of `dD`, contiguous per group), updated
-//! for all six tangent components per splat (the colour's rotation tangents are zero by construction and skipped; the depth
-//! accumulators only when asked for), with fused multiply-adds where the build targets FMA
-//! ([`crate::fastmath::mul_add_x8`]). Tangents are computed only for the splats some differentiated pixel
-//! composites (a masked query and the early stop leave many visible ones out).
+//! Tiles run in parallel (rayon), each walking the forward's own tile list. Inside a tile, the pixels to
+//! differentiate (inside the image and the caller's mask) are packed 4×2 block by 4×2 block into eight-lane
+//! groups (`wide::f32x8`, pixels across lanes), so the work follows the masked pixels and a full mask gives
+//! one compact block per group. Each pixel carries its 31 tangent accumulators (`T`, 6 of `dT`, 18 of `dC`,
+//! 6 of `dD`, contiguous per group), updated for all six tangent components per splat (the colour's rotation
+//! tangents are zero by construction and skipped; the depth accumulators only when asked for), with fused
+//! multiply-adds where the build targets FMA ([`crate::fastmath::mul_add_x8`]). Tangents are computed only
+//! for the splats some differentiated pixel composites (a masked query and the early stop leave many visible
+//! ones out).
 //! A splat is applied to a group only where the forward pass composited it: lanes on the rows of its bounding
-//! box (the forward's row restriction), up to each pixel's last contributor; groups outside its bounding box,
-//! or where it counts in no lane, are skipped. Pixels outside the mask get zero Jacobians. [`for_each_tile`] hands
-//! each tile's Jacobians to a closure (the Gauss-Newton normal equations are reduced there, per tile, without
-//! storing full-image Jacobians) and returns the results in tile order; [`pose_jacobians`] assembles images.
+//! box (the forward's row restriction), up to each pixel's last contributor. An entry whose row segments (the
+//! bins' conservative masks) miss every group is skipped before its data are read, and so is a group it
+//! misses, lies outside of, or counts in no lane of. The list's splats and tangents are copied 32 entries at
+//! a time before they are applied: read one by one at the head of the long per-entry work, each waited for
+//! memory (the list is in depth order, scattered over the map's arrays). Pixels outside the mask get zero
+//! Jacobians. [`for_each_tile`] hands each tile's Jacobians to a closure (the Gauss-Newton normal equations
+//! are reduced there, per tile, without storing full-image Jacobians) and returns the results in tile order;
+//! [`pose_jacobians`] assembles images.
 
 use nalgebra::{Matrix2, Matrix2x3, Matrix3x2, Vector3};
 use rayon::prelude::*;
@@ -46,13 +51,15 @@ use wide::f32x8;
 
 use crate::fastmath::mul_add_x8 as fma;
 use crate::gaussians::Gaussians;
-use crate::render::project::{intermediates, View, ALPHA_MAX, TILE};
+use crate::render::project::{intermediates, Splat, View, ALPHA_MAX, TILE};
 use crate::render::rasterize::{splat_alpha_x8, splat_rows, TILE_PIXELS, TILE_VECS};
 use crate::render::RenderState;
 use crate::sh;
 use crate::{input_error, Result};
 
 const TS: usize = TILE as usize;
+/// List entries gathered at a time by [`tile_jacobians`].
+const GATHER: usize = 32;
 
 /// Forward derivatives of one splat's screen-space parameters with respect to `δ = [ρ; φ]` (each `[6]`).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -185,19 +192,30 @@ impl PackedTangents {
     }
 }
 
-/// The tile pixels to differentiate (inside the image and the mask), in raster order, and their count.
+/// Pixel blocks the eight-lane groups are packed from: 4 columns × 2 rows.
+const BLOCK_COLS: usize = 4;
+const BLOCK_ROWS: usize = 2;
+
+/// The tile pixels to differentiate (inside the image and the mask) and their count, ordered block by block
+/// (4×2 blocks, row-major, raster order inside a block). Packed eight at a time into lane groups, a full
+/// mask gives one block per group: a splat a few pixels wide then covers most lanes of the few groups it
+/// touches, where half-rows of eight would each hold a sliver of it.
 fn tile_pixels(tx: u32, ty: u32, camera: &crate::Camera, mask: Option<&[bool]>) -> ([u16; TILE_PIXELS], usize) {
     let width = camera.width as usize;
     let cols = (camera.width - tx * TILE).min(TILE) as usize;
     let rows = (camera.height - ty * TILE).min(TILE) as usize;
     let mut pixels = [0u16; TILE_PIXELS];
     let mut count = 0;
-    for r in 0..rows {
-        for c in 0..cols {
-            let o = (ty as usize * TS + r) * width + tx as usize * TS + c;
-            if mask.is_none_or(|m| m[o]) {
-                pixels[count] = (r * TS + c) as u16;
-                count += 1;
+    for br in (0..rows).step_by(BLOCK_ROWS) {
+        for bc in (0..cols).step_by(BLOCK_COLS) {
+            for r in br..(br + BLOCK_ROWS).min(rows) {
+                for c in bc..(bc + BLOCK_COLS).min(cols) {
+                    let o = (ty as usize * TS + r) * width + tx as usize * TS + c;
+                    if mask.is_none_or(|m| m[o]) {
+                        pixels[count] = (r * TS + c) as u16;
+                        count += 1;
+                    }
+                }
             }
         }
     }
@@ -293,6 +311,7 @@ fn tile_jacobians<const DEPTH: bool>(
     tx: u32,
     ty: u32,
     ids: &[u32],
+    reach: &[u32],
     state: &RenderState,
     tangents: &PackedTangents,
     mask: Option<&[bool]>,
@@ -303,17 +322,19 @@ fn tile_jacobians<const DEPTH: bool>(
     let rows = (state.camera.height - ty * TILE).min(TILE) as usize;
     let bg = state.settings.background;
 
-    // The pixels to differentiate, packed in raster order into eight-lane groups: the work follows the
-    // masked pixels, and groups stay compact (a row or two of the tile).
+    // The pixels to differentiate, packed block by block into eight-lane groups: the work follows the
+    // masked pixels, and groups stay compact (a 4×2 block under a full mask).
     let (pixels, count) = tile_pixels(tx, ty, &state.camera, mask);
     let groups = count.div_ceil(8);
     let (x0, y0) = ((tx * TILE) as f32 + 0.5, (ty * TILE) as f32 + 0.5);
     let mut xs = [f32x8::ZERO; TILE_VECS];
     let mut rows_of = [f32x8::ZERO; TILE_VECS];
     let mut n_contrib = [f32x8::ZERO; TILE_VECS];
-    // Per group: the last list entry any lane needs, and its bounding box (columns, rows) inside the tile.
+    // Per group: the last list entry any lane needs, its bounding box (columns, rows) inside the tile, and the
+    // row segments its lanes lie in (bit `16·h + r`, as the bins' masks); `tile_segments` is their union.
     let mut group_max = [0usize; TILE_VECS];
     let mut bounds = [[0f32; 4]; TILE_VECS];
+    let mut segments = [0u32; TILE_VECS];
     for k in 0..groups {
         let (mut x, mut row, mut n) = ([0f32; 8], [-1f32; 8], [0f32; 8]);
         let mut b = [f32::MAX, f32::MIN, f32::MAX, f32::MIN];
@@ -323,6 +344,7 @@ fn tile_jacobians<const DEPTH: bool>(
             let nc = state.n_contrib[(ty as usize * TS + r) * width + tx as usize * TS + c];
             (x[l], row[l], n[l]) = (x0 + c as f32, r as f32, nc as f32);
             group_max[k] = group_max[k].max(nc as usize);
+            segments[k] |= 1 << (TS * (c / 8) + r);
             b = [b[0].min(x[l]), b[1].max(x[l]), b[2].min(r as f32), b[3].max(r as f32)];
         }
         (xs[k], rows_of[k], n_contrib[k], bounds[k]) = (f32x8::from(x), f32x8::from(row), f32x8::from(n), b);
@@ -334,72 +356,103 @@ fn tile_jacobians<const DEPTH: bool>(
     let half = f32x8::splat(0.5);
 
     let max_n = group_max[..groups].iter().copied().max().unwrap_or(0);
-    for (j, &id) in ids.iter().enumerate().take(max_n) {
-        let s = &state.splats[id as usize];
-        let st = tangents.of(id);
-        // The forward pass composites a splat only on the rows of its bounding box (and its columns hold
-        // every pixel where it can reach α ≥ 1/255).
-        let (r0, r1) = splat_rows(s, ty);
-        if r0 >= r1 {
-            continue;
+    let tile_segments = segments[..groups].iter().fold(0, |u, &m| u | m);
+    // The list's splats and tangents lie scattered over the map's arrays (the list is in depth order): they
+    // are copied GATHER entries at a time in a short loop, whose independent loads the CPU overlaps, rather
+    // than one at a time at the head of the long per-entry work, where each waits for memory.
+    let mut gathered_j = [0usize; GATHER];
+    let mut gathered_segments = [0u32; GATHER];
+    let mut gathered_splats = [Splat::default(); GATHER];
+    let mut gathered_tangents = [SplatTangents::default(); GATHER];
+    for j0 in (0..max_n).step_by(GATHER) {
+        let mut n = 0;
+        for j in j0..(j0 + GATHER).min(max_n) {
+            // The bins' masks are conservative: where an entry's bit is clear, the forward's α is below 1/255
+            // on the whole segment, so an entry reaching no segment of a group counts in none of its lanes.
+            let entry_segments = reach[j] & tile_segments;
+            if entry_segments != 0 {
+                gathered_j[n] = j;
+                gathered_segments[n] = entry_segments;
+                gathered_splats[n] = state.splats[ids[j] as usize];
+                gathered_tangents[n] = *tangents.of(ids[j]);
+                n += 1;
+            }
         }
-        let (r0f, r1f) = (r0 as f32, r1 as f32);
-        let (cx0, cx1) = (s.mean2d[0] - s.extent[0], s.mean2d[0] + s.extent[0]);
-        let [mx, my] = s.mean2d;
-        let [ca, cb, cc] = s.conic.map(f32x8::splat);
-        let col = s.color.map(f32x8::splat);
-        let z = f32x8::splat(s.depth);
-        let d_mx = st.mean2d[0].map(f32x8::splat);
-        let d_my = st.mean2d[1].map(f32x8::splat);
-        let d_a = st.conic[0].map(f32x8::splat);
-        let d_b = st.conic[1].map(f32x8::splat);
-        let d_c = st.conic[2].map(f32x8::splat);
-        let d_z = st.depth.map(f32x8::splat);
-        // The colour moves with the translation only (the camera centre): columns 0..3.
-        let d_col: [[f32x8; 3]; 3] = std::array::from_fn(|ch| std::array::from_fn(|m| f32x8::splat(st.color[ch][m])));
-        let entry = f32x8::splat(j as f32);
-        let (row_lo, row_hi) = (f32x8::splat(r0f), f32x8::splat(r1f));
-        for k in 0..groups {
-            let b = bounds[k];
-            if j >= group_max[k] || b[3] < r0f || b[2] >= r1f || b[1] < cx0 || b[0] > cx1 {
+        for e in 0..n {
+            let (j, entry_segments) = (gathered_j[e], gathered_segments[e]);
+            let (s, st) = (&gathered_splats[e], &gathered_tangents[e]);
+            // The forward pass composites a splat only on the rows of its bounding box (and its columns hold
+            // every pixel where it can reach α ≥ 1/255).
+            let (r0, r1) = splat_rows(s, ty);
+            if r0 >= r1 {
                 continue;
             }
-            let dx = xs[k] - f32x8::splat(mx);
-            let dy = (rows_of[k] + f32x8::splat(y0)) - f32x8::splat(my);
-            let (_, raw, alpha, counts) = splat_alpha_x8(s, dx, dy);
-            let in_rows = rows_of[k].simd_ge(row_lo) & rows_of[k].simd_lt(row_hi);
-            let ok = counts & in_rows & entry.simd_lt(n_contrib[k]);
-            if !ok.any() {
-                continue;
-            }
-            let a = &mut acc[k];
-            let a_eff = alpha & ok;
-            // dα = α·dpower where the clamp is inactive; the lanes that do not count give exact zeros.
-            let s_alpha = alpha & (ok & raw.simd_le(alpha_max));
-            // ∂power/∂mean = (a dx + b dy, c dy + b dx); ∂power/∂(a, b, c) = (−dx²/2, −dx dy, −dy²/2).
-            let p_mx = s_alpha * (ca * dx + cb * dy);
-            let p_my = s_alpha * (cc * dy + cb * dx);
-            let p_a = -(s_alpha * half * dx * dx);
-            let p_b = -(s_alpha * dx * dy);
-            let p_c = -(s_alpha * half * dy * dy);
-            let tk = a.t;
-            let w = a_eff * tk;
-            for m in 0..6 {
-                let d_alpha = fma(p_c, d_c[m], fma(p_b, d_b[m], fma(p_a, d_a[m], fma(p_my, d_my[m], p_mx * d_mx[m]))));
-                // u = d(α T) = T dα + α dT.
-                let u = fma(tk, d_alpha, a_eff * a.dt[m]);
-                for ch in 0..3 {
-                    let dc = &mut a.dc[6 * ch + m];
-                    // The colour moves with the translation only (the camera centre).
-                    *dc = if m < 3 { fma(w, d_col[ch][m], fma(col[ch], u, *dc)) } else { fma(col[ch], u, *dc) };
+            let (r0f, r1f) = (r0 as f32, r1 as f32);
+            let (cx0, cx1) = (s.mean2d[0] - s.extent[0], s.mean2d[0] + s.extent[0]);
+            let [mx, my] = s.mean2d;
+            let [ca, cb, cc] = s.conic.map(f32x8::splat);
+            let col = s.color.map(f32x8::splat);
+            let z = f32x8::splat(s.depth);
+            let d_mx = st.mean2d[0].map(f32x8::splat);
+            let d_my = st.mean2d[1].map(f32x8::splat);
+            let d_a = st.conic[0].map(f32x8::splat);
+            let d_b = st.conic[1].map(f32x8::splat);
+            let d_c = st.conic[2].map(f32x8::splat);
+            let d_z = st.depth.map(f32x8::splat);
+            // The colour moves with the translation only (the camera centre): columns 0..3.
+            let d_col: [[f32x8; 3]; 3] =
+                std::array::from_fn(|ch| std::array::from_fn(|m| f32x8::splat(st.color[ch][m])));
+            let entry = f32x8::splat(j as f32);
+            let (row_lo, row_hi) = (f32x8::splat(r0f), f32x8::splat(r1f));
+            for k in 0..groups {
+                let b = bounds[k];
+                if j >= group_max[k]
+                    || entry_segments & segments[k] == 0
+                    || b[3] < r0f
+                    || b[2] >= r1f
+                    || b[1] < cx0
+                    || b[0] > cx1
+                {
+                    continue;
                 }
-                if DEPTH {
-                    a.dd[m] = fma(w, d_z[m], fma(z, u, a.dd[m]));
+                let dx = xs[k] - f32x8::splat(mx);
+                let dy = (rows_of[k] + f32x8::splat(y0)) - f32x8::splat(my);
+                let (_, raw, alpha, counts) = splat_alpha_x8(s, dx, dy);
+                let in_rows = rows_of[k].simd_ge(row_lo) & rows_of[k].simd_lt(row_hi);
+                let ok = counts & in_rows & entry.simd_lt(n_contrib[k]);
+                if !ok.any() {
+                    continue;
                 }
-                // dT_{i+1} = dT_i (1 − α) − T dα = dT_i − u.
-                a.dt[m] -= u;
+                let a = &mut acc[k];
+                let a_eff = alpha & ok;
+                // dα = α·dpower where the clamp is inactive; the lanes that do not count give exact zeros.
+                let s_alpha = alpha & (ok & raw.simd_le(alpha_max));
+                // ∂power/∂mean = (a dx + b dy, c dy + b dx); ∂power/∂(a, b, c) = (−dx²/2, −dx dy, −dy²/2).
+                let p_mx = s_alpha * (ca * dx + cb * dy);
+                let p_my = s_alpha * (cc * dy + cb * dx);
+                let p_a = -(s_alpha * half * dx * dx);
+                let p_b = -(s_alpha * dx * dy);
+                let p_c = -(s_alpha * half * dy * dy);
+                let tk = a.t;
+                let w = a_eff * tk;
+                for m in 0..6 {
+                    let d_alpha =
+                        fma(p_c, d_c[m], fma(p_b, d_b[m], fma(p_a, d_a[m], fma(p_my, d_my[m], p_mx * d_mx[m]))));
+                    // u = d(α T) = T dα + α dT.
+                    let u = fma(tk, d_alpha, a_eff * a.dt[m]);
+                    for ch in 0..3 {
+                        let dc = &mut a.dc[6 * ch + m];
+                        // The colour moves with the translation only (the camera centre).
+                        *dc = if m < 3 { fma(w, d_col[ch][m], fma(col[ch], u, *dc)) } else { fma(col[ch], u, *dc) };
+                    }
+                    if DEPTH {
+                        a.dd[m] = fma(w, d_z[m], fma(z, u, a.dd[m]));
+                    }
+                    // dT_{i+1} = dT_i (1 − α) − T dα = dT_i − u.
+                    a.dt[m] -= u;
+                }
+                a.t = ok.select(tk * (f32x8::ONE - alpha), tk);
             }
-            a.t = ok.select(tk * (f32x8::ONE - alpha), tk);
         }
     }
 
@@ -476,9 +529,9 @@ where
                     return None;
                 }
                 if depth {
-                    tile_jacobians::<true>(tx, ty, bins.tile(t), state, &tangents, mask, buf);
+                    tile_jacobians::<true>(tx, ty, bins.tile(t), bins.tile_masks(t), state, &tangents, mask, buf);
                 } else {
-                    tile_jacobians::<false>(tx, ty, bins.tile(t), state, &tangents, mask, buf);
+                    tile_jacobians::<false>(tx, ty, bins.tile(t), bins.tile_masks(t), state, &tangents, mask, buf);
                 }
                 Some(f(buf))
             },
