@@ -92,6 +92,25 @@ def test_when_no_place_gives_a_pose_the_images_are_tried_one_by_one(setup, monke
     assert pose_errors(result.cam_from_world, queries[0].cam_from_world)[0] < 0.1
 
 
+def test_the_query_is_matched_on_one_blas_thread(setup, monkeypatch):
+    # Idle multi-threaded BLAS workers would spin beside the refinement that follows the matching.
+    from threadpoolctl import threadpool_info
+
+    import logs.coarse
+
+    seen: list[int] = []
+    original = logs.coarse.match_mutual_nn
+
+    def recording(*args, **kwargs):
+        seen.extend(lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas")
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(logs.coarse, "match_mutual_nn", recording)
+    map_dir, _, queries = setup
+    assert CoarseLocalizer.load(map_dir).localize_frame(queries[0]).status == "ok"
+    assert seen and set(seen) == {1}
+
+
 def test_textureless_query_fails_cleanly(setup):
     map_dir, _, queries = setup
     localizer = CoarseLocalizer.load(map_dir)

@@ -8,9 +8,17 @@ import cv2
 import numpy as np
 import pycolmap
 import pytest
+from threadpoolctl import threadpool_info
 
 from logs.errors import InputError
-from logs.features import Features, extract_sift, load_features, match_mutual_nn, save_features
+from logs.features import (
+    Features,
+    extract_sift,
+    load_features,
+    match_mutual_nn,
+    save_features,
+    single_threaded_blas,
+)
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "7scenes-redkitchen"
 needs_data = pytest.mark.skipif(
@@ -160,3 +168,17 @@ def test_feature_file_round_trip(tmp_path):
     assert not list(tmp_path.glob(".*tmp"))
     with pytest.raises(FileNotFoundError):
         load_features(tmp_path / "missing.npz")
+
+
+def blas_threads() -> list[int]:
+    return [lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"]
+
+
+def test_single_threaded_blas_limits_blas_to_one_thread_and_restores_it():
+    before = blas_threads()
+    assert before, "numpy's BLAS is not visible to threadpoolctl"
+    with single_threaded_blas():
+        assert blas_threads() == [1] * len(before)
+        d1, d2 = random_descriptor_sets(3)
+        assert len(match_mutual_nn(d1, d2)) > 0
+    assert blas_threads() == before

@@ -13,7 +13,8 @@ Contract of `CoarseLocalizer.localize(image, intrinsics)`:
      directly or through other retrieved images, form a place); places are tried in order of size (most
      retrieved images first; ties by best retrieval rank) and the one whose pose has the most inliers wins
      (mode ``"retrieval"``).
-3. Matching (`match_mutual_nn`, once per query and mapping image): each match whose mapping keypoint has a
+3. Matching (`match_mutual_nn`, once per query and mapping image, on one BLAS thread so that no idle BLAS
+   worker spins beside the refinement that follows: `single_threaded_blas`): each match whose mapping keypoint has a
    triangulated point gives a 2D-3D correspondence (duplicates removed; with ``match_triangulated_only`` the
    query is matched only to those keypoints: faster, ratio test against fewer competitors). PnP-RANSAC with
    ``ransac_max_error`` px (12, the authors' value) and non-linear refinement on the inliers
@@ -52,6 +53,7 @@ from .features import (
     extract_sift,
     match_mutual_nn,
     read_grey,
+    single_threaded_blas,
 )
 from .retrieval import RetrievalIndex
 from .sfm import SparseModel, colmap_camera, matrix_from_rigid3d
@@ -394,14 +396,15 @@ class _Correspondences:
             loc = self.localizer
             descriptors = loc.features[loc.model.image_names[image]].descriptors
             point_of_keypoint = loc._point_of_keypoint[image]
-            if loc.config.match_triangulated_only:
-                candidates = np.flatnonzero(point_of_keypoint >= 0)
-                matches = match_mutual_nn(
-                    self.query.descriptors, descriptors[candidates], ratio=loc.config.ratio
-                )
-                matches[:, 1] = candidates[matches[:, 1]]
-            else:
-                matches = match_mutual_nn(self.query.descriptors, descriptors, ratio=loc.config.ratio)
+            with single_threaded_blas():
+                if loc.config.match_triangulated_only:
+                    candidates = np.flatnonzero(point_of_keypoint >= 0)
+                    matches = match_mutual_nn(
+                        self.query.descriptors, descriptors[candidates], ratio=loc.config.ratio
+                    )
+                    matches[:, 1] = candidates[matches[:, 1]]
+                else:
+                    matches = match_mutual_nn(self.query.descriptors, descriptors, ratio=loc.config.ratio)
             point_ids = point_of_keypoint[matches[:, 1]]
             has_point = point_ids >= 0
             self._pairs[image] = np.stack([matches[has_point, 0], point_ids[has_point]], axis=1)

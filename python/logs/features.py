@@ -11,6 +11,8 @@ Contract:
   unit descriptors; best angle below ``max_angle`` and below ``ratio`` times the second best, in both
   directions; mutual nearest neighbours only) with one BLAS matrix product. Returns ``[M, 2]`` int64 index
   pairs ``(i1, i2)`` sorted by ``i1``. Swapping the inputs gives the same pairs swapped.
+- `single_threaded_blas()` is a context in which that product (numpy's BLAS) runs on one thread; the query
+  path matches in it (see its docstring).
 - `save_features(path, features)` writes ``{name: Features}`` to one ``.npz`` atomically (temp + rename);
   `load_features(path)` reads it back in the same name order.
 """
@@ -18,14 +20,17 @@ Contract:
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import zipfile
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pycolmap
+from threadpoolctl import ThreadpoolController
 
 from .datasets.images import decode_image
 from .errors import InputError, MapFormatError
@@ -154,6 +159,23 @@ def match_mutual_nn(
     cols = best12[rows]
     mutual = ok21[cols] & (best21[cols] == rows)
     return np.stack([rows[mutual], cols[mutual]], axis=1).astype(np.int64)
+
+
+@functools.cache
+def _blas_controller() -> ThreadpoolController:
+    return ThreadpoolController()
+
+
+def single_threaded_blas() -> contextlib.AbstractContextManager[Any]:
+    """A context in which numpy's BLAS uses one thread.
+
+    After a multi-threaded product, OpenBLAS's worker threads keep spinning for a while, waiting for the next
+    one. On a small machine they then take a core from the refinement that follows the query's matching
+    (2 cores: Gauss-Newton per query 0.50 -> 0.47 s on the 50-frame redkitchen map), while one query's
+    products are small enough for one thread (its matching 24 -> 29 ms). Mapping matches many large pairs and
+    keeps every thread.
+    """
+    return _blas_controller().limit(limits=1, user_api="blas")
 
 
 def _as_unit(descriptors: np.ndarray) -> np.ndarray:
