@@ -13,7 +13,7 @@
 //! brief's 5 mm and 0.1°, with 100 iterations (50 are not enough to cover 2 cm at 1 mm per step).
 
 use logs_core::mask::MaskOptions;
-use logs_core::refine::{refine, AdamOptions, Query, RefineOptions, RefineResult, Status};
+use logs_core::refine::{refine, AdamOptions, Level, Objective, Query, RefineOptions, RefineResult, Status};
 use logs_core::render::{render, Images, RenderSettings};
 use logs_core::se3::{exp, Pose};
 use logs_core::synthetic::room_scene;
@@ -227,5 +227,42 @@ fn bad_inputs_are_errors() {
         RefineOptions { adam: AdamOptions { lr: 0.0, ..Default::default() }, ..RefineOptions::adam() },
     ] {
         assert!(refine(&s.gaussians, &s.camera, &init, &q, &bad).is_err(), "{bad:?}");
+    }
+}
+
+#[test]
+fn the_covariance_is_that_of_the_returned_pose() {
+    // H comes from the last linearisation point, one stopping step from the returned pose, and σ² from the
+    // returned pose: both must agree with the normal equations made at the returned pose itself. Without
+    // noise the misfit at the returned pose is small, and σ² of the point before it would be far larger;
+    // with noise the residuals have a floor, as a real map's misfit does.
+    let s = scene();
+    for noise in [0.0f32, 0.05] {
+        let noisy: Vec<f32> = s
+            .query
+            .color
+            .iter()
+            .enumerate()
+            .map(|(k, &c)| c + noise * (((k as u64 * 2_654_435_761) % 1000) as f32 / 500.0 - 1.0))
+            .collect();
+        let q = Query { color: &noisy, depth: None, keypoints: None };
+        // One level: its mask is that of the initial pose's render, which the reference below makes again.
+        let options = RefineOptions { pyramid_levels: 1, ..RefineOptions::gauss_newton() };
+        let init = perturbed(&s.truth, 2.0, 1.0, 1.0);
+        let r = refine(&s.gaussians, &s.camera, &init, &q, &options).unwrap();
+        assert!(r.accepted && r.status == Status::Converged);
+        let cov = r.covariance.expect("Gauss-Newton reports a covariance");
+
+        let level = Level::new(&s.camera, &q, 0, &options.mask).unwrap();
+        let (at_init, _) = render(&s.gaussians, &s.camera, &init, &RenderSettings::default());
+        let objective = Objective::new(&level, &at_init.occupancy, &options).unwrap();
+        let (eval, state) = objective.evaluate(&s.gaussians, &r.cam_from_world, r.a, r.b);
+        let ne = objective.normal_equations(&s.gaussians, &eval, &state).unwrap();
+        let sigma2 = ne.weighted_squares / (ne.residuals - 8) as f64;
+        let reference = ne.h.cholesky().unwrap().inverse().fixed_view::<6, 6>(0, 0) * sigma2;
+        for k in 0..6 {
+            let ratio = cov[(k, k)] / reference[(k, k)];
+            assert!((ratio - 1.0).abs() < 0.02, "noise {noise}, variance {k}: {ratio} × that at the returned pose");
+        }
     }
 }

@@ -4,8 +4,12 @@
 //! # Contract
 //! - Only decreasing steps are taken, so the iterate a level ends on is its best one.
 //! - Every step tried is recorded and shown to the observer; a `Stop` ends the level after that step.
-//! - The normal equations at the iterate a level ends on are returned only when asked for (the last level:
-//!   the pose covariance); a coarse level does not make them, since the next level starts its own.
+//! - A level returns the normal equations of its last linearisation point: the iterate its final step was
+//!   taken from, or the iterate it ends on when that step was rejected. They are not made again after a final
+//!   accepted step (a full Jacobian pass): the next level makes its own, and for the pose covariance the
+//!   change of `H` over that step (a stopping step: ≤ 1 mm / 0.06° by default) is far below the
+//!   covariance's own approximation (residuals treated as independent). Their `weighted_squares` and
+//!   `residuals` (which give `σ²`) are those of the iterate returned.
 
 use nalgebra::Matrix6;
 
@@ -44,7 +48,6 @@ pub(super) fn run_gauss_newton(
     start_state: RenderState,
     options: &RefineOptions,
     steps: &mut Steps,
-    final_normal_equations: bool,
 ) -> Result<LevelRun> {
     let gn = &options.gauss_newton;
     let n = if options.optimize_brightness { 8 } else { 6 };
@@ -86,8 +89,12 @@ pub(super) fn run_gauss_newton(
             let relative = decrease / current.cost.abs().max(1e-300);
             current = candidate;
             let done = step_norm < gn.min_step || relative < gn.min_relative_decrease;
-            if !final_normal_equations && (done || !go_on || k + 1 == budget) {
-                return Ok(LevelRun { best: current, converged: done, normal_equations: None });
+            if done || !go_on || k + 1 == budget {
+                // `H` of the iterate this step was taken from (see the contract), `Σ w r²` of the one reached:
+                // the misfit that step removed would otherwise inflate `σ²` where the map fits the query well.
+                let (weighted_squares, residuals) = objective.weighted_squares(&current.images, current.a, current.b);
+                let ne = NormalEquations { weighted_squares, residuals, ..ne };
+                return Ok(LevelRun { best: current, converged: done, normal_equations: Some(ne) });
             }
             ne = objective.normal_equations(gaussians, &current, &candidate_state)?;
             if done {

@@ -49,12 +49,16 @@
 //!   resolution): its optimum can lie a little off the full-resolution one. The full-resolution level
 //!   therefore starts from the better (on the common mask) of the coarse result and the initial pose, and the
 //!   default pyramid has 2 levels (half resolution, then full).
-//! - Gauss-Newton also returns the 6×6 pose covariance at the returned pose: `σ²·[H⁻¹]_pose`, the pose block of
+//! - Gauss-Newton also returns the 6×6 pose covariance of the returned pose: `σ²·[H⁻¹]_pose`, the pose block of
 //!   the inverse of the full 8×8 `H = Σ w JᵀJ` (unnormalised sums, so `(a, b)` are marginalised, not held fixed),
 //!   with `σ² = Σ w r² / (m − n)`, `m` the number of residuals (3 per masked pixel plus the depth residuals), `n`
 //!   the number of parameters (8, or 6 without brightness). It treats residuals as independent; neighbouring
 //!   pixels are correlated (the map's blur, the camera's), so it is optimistic by roughly the number of pixels
 //!   per independent sample — use it to compare queries and directions, not as calibrated absolute variance.
+//!   `σ²` is the returned pose's; `H` that of the full-resolution level's last linearisation point, the
+//!   iterate its final step was taken from (a stopping step, ≤ `min_step`, unless the level ran out of
+//!   iterations), so that the covariance costs no Jacobian pass beyond the steps'; both are the initial
+//!   pose's own when refinement is rejected.
 //! - An empty mask (at full resolution, at the initial pose) returns the initial pose with
 //!   [`Status::EmptyMask`] and no iteration.
 //!
@@ -243,9 +247,7 @@ pub fn refine_observed(
             continue;
         }
         let run = match options.optimizer {
-            Optimizer::GaussNewton => {
-                run_gauss_newton(gaussians, &objective, start, state, options, &mut steps, index == 0)?
-            }
+            Optimizer::GaussNewton => run_gauss_newton(gaussians, &objective, start, state, options, &mut steps)?,
             Optimizer::Adam => run_adam(gaussians, &objective, start, state, options, &mut steps)?,
         };
         (pose, a, b) = (run.best.pose, run.best.a, run.best.b);

@@ -176,6 +176,36 @@ impl<'a> Objective<'a> {
         rows.iter().sum::<f64>() / self.count as f64
     }
 
+    /// `Σ w r²` over the masked residuals of rendered images at brightness `(a, b)` and their number: the
+    /// [`NormalEquations`]' `weighted_squares` and `residuals`, without the Jacobians.
+    pub fn weighted_squares(&self, images: &Images, a: f64, b: f64) -> (f64, usize) {
+        let t = self.terms(a, b);
+        let w = self.level.camera.width as usize;
+        let rows: Vec<(f64, usize)> = (0..self.level.camera.height as usize)
+            .into_par_iter()
+            .map(|r| {
+                let (mut sum, mut m) = (0.0, 0);
+                for o in r * w..(r + 1) * w {
+                    if !self.mask[o] {
+                        continue;
+                    }
+                    for ch in 0..3 {
+                        let res = t.ea * images.color[3 * o + ch] as f64 + t.b - self.level.color[3 * o + ch] as f64;
+                        sum += robust(res, t.huber_c).2 * res * res;
+                    }
+                    m += 3;
+                    if let Some((qd, d)) = self.depth_pair(images, o) {
+                        let res = d - qd;
+                        sum += t.lambda * robust(res, t.huber_d).2 * res * res;
+                        m += 1;
+                    }
+                }
+                (sum, m)
+            })
+            .collect();
+        rows.iter().fold((0.0, 0), |(s, m), &(rs, rm)| (s + rs, m + rm))
+    }
+
     /// Render `pose` at this level and evaluate `F`: the iterate and its render state.
     pub fn evaluate(&self, gaussians: &Gaussians, pose: &Pose, a: f64, b: f64) -> (Evaluation, RenderState) {
         let (images, state) = match self.prepared {

@@ -64,7 +64,7 @@ pub struct RefineResult {
     pub final_cost: f64,
     /// Pixels of the common full-resolution mask.
     pub mask_pixels: usize,
-    /// Gauss-Newton: the 6×6 pose covariance `[ρ; φ]` at the returned pose (see the module contract).
+    /// Gauss-Newton: the 6×6 pose covariance `[ρ; φ]` of the returned pose (see the module contract).
     pub covariance: Option<Matrix6<f64>>,
     pub history: Vec<IterationRecord>,
     /// Wall time of the call.
