@@ -101,19 +101,16 @@ struct LevelRun {
 }
 
 /// The initial pose's full-resolution render: the state made at the start while it is unused (it is moved out
-/// once, to the level that starts there), else the same render made again (rendering is deterministic).
+/// once, to the level that starts there), else the same render made again by `render` (rendering is
+/// deterministic).
 fn take_init_render(
     init_state: &mut Option<RenderState>,
     init_images: &Images,
-    gaussians: &Gaussians,
-    prepared: &Prepared,
-    camera: &Camera,
-    init: &Pose,
-    options: &RefineOptions,
+    render: impl Fn() -> (Images, RenderState),
 ) -> (Images, RenderState) {
     match init_state.take() {
         Some(state) => (init_images.clone(), state),
-        None => render_prepared(gaussians, prepared, camera, init, &options.settings),
+        None => render(),
     }
 }
 
@@ -193,7 +190,10 @@ pub fn refine_observed(
     let prepared = Prepared::new(gaussians);
     // Full resolution, initial pose: the mask must not be empty.
     let full = Level::new(camera, query, 0, &options.mask)?;
-    let (init_images, init_state) = render_prepared(gaussians, &prepared, camera, init, &options.settings);
+    // Every render is made at its level's selection `M_grad ∪ M_fea` only: no mask, cost or derivative
+    // looks at another pixel.
+    let render_init = || render_prepared(gaussians, &prepared, camera, init, &options.settings, Some(&full.selection));
+    let (init_images, init_state) = render_init();
     let mut init_state = Some(init_state);
     let init_objective = Objective::new(&full, &init_images.occupancy, options)?.with_prepared(&prepared);
     let mut result = RefineResult {
@@ -221,9 +221,9 @@ pub fn refine_observed(
     for index in (0..options.pyramid_levels).rev() {
         let level = if index == 0 { full.clone() } else { Level::new(camera, query, index, &options.mask)? };
         let (mut images, mut state) = if index == 0 && pose == *init {
-            take_init_render(&mut init_state, &init_images, gaussians, &prepared, camera, init, options)
+            take_init_render(&mut init_state, &init_images, render_init)
         } else {
-            render_prepared(gaussians, &prepared, &level.camera, &pose, &options.settings)
+            render_prepared(gaussians, &prepared, &level.camera, &pose, &options.settings, Some(&level.selection))
         };
         if index == 0 && pose != *init {
             // Coarse levels optimise a biased objective (Gaussians much smaller than a coarse pixel render
@@ -232,8 +232,7 @@ pub fn refine_observed(
             let judge = init_objective.with_mask(common_mask(&init_objective.mask, &images.occupancy, options));
             if judge.count > 0 && judge.cost(&init_images, 0.0, 0.0) <= judge.cost(&images, a, b) {
                 (pose, a, b) = (*init, 0.0, 0.0);
-                (images, state) =
-                    take_init_render(&mut init_state, &init_images, gaussians, &prepared, camera, init, options);
+                (images, state) = take_init_render(&mut init_state, &init_images, render_init);
             }
         }
         let objective = Objective::new(&level, &images.occupancy, options)?.with_prepared(&prepared);
@@ -285,8 +284,7 @@ pub fn refine_observed(
         let ne = if result.accepted {
             last.normal_equations
         } else {
-            let (images, state) =
-                take_init_render(&mut init_state, &init_images, gaussians, &prepared, camera, init, options);
+            let (images, state) = take_init_render(&mut init_state, &init_images, render_init);
             let start = Evaluation { pose: *init, a: 0.0, b: 0.0, images, cost: f64::NAN };
             Some(init_objective.normal_equations(gaussians, &start, &state)?)
         };

@@ -209,7 +209,14 @@ impl<'a> Objective<'a> {
     /// Render `pose` at this level and evaluate `F`: the iterate and its render state.
     pub fn evaluate(&self, gaussians: &Gaussians, pose: &Pose, a: f64, b: f64) -> (Evaluation, RenderState) {
         let (images, state) = match self.prepared {
-            Some(prepared) => render_prepared(gaussians, prepared, &self.level.camera, pose, &self.settings),
+            Some(prepared) => render_prepared(
+                gaussians,
+                prepared,
+                &self.level.camera,
+                pose,
+                &self.settings,
+                Some(&self.level.selection),
+            ),
             None => render(gaussians, &self.level.camera, pose, &self.settings),
         };
         let cost = self.cost(&images, a, b);

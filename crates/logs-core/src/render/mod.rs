@@ -46,20 +46,22 @@ pub fn render(
     settings: &RenderSettings,
 ) -> (Images, RenderState) {
     let splats = project::project(gaussians, camera, cam_from_world, settings);
-    finish(splats, camera, cam_from_world, settings)
+    finish(splats, camera, cam_from_world, settings, None)
 }
 
 /// [`render`] with the view-independent part of the projection made once ([`project::Prepared`], for many
-/// renders of one map): the same images and state, bit for bit.
+/// renders of one map), of the pixels `only` (`[H, W]`) marks (all with `None`): the same images and state
+/// there, bit for bit; the other pixels are left unrendered ([`rasterize::rasterize_only`]).
 pub fn render_prepared(
     gaussians: &Gaussians,
     prepared: &project::Prepared,
     camera: &Camera,
     cam_from_world: &Pose,
     settings: &RenderSettings,
+    only: Option<&[bool]>,
 ) -> (Images, RenderState) {
     let splats = project::project_prepared(gaussians, prepared, camera, cam_from_world, settings);
-    finish(splats, camera, cam_from_world, settings)
+    finish(splats, camera, cam_from_world, settings, only)
 }
 
 /// Bin and rasterize projected splats.
@@ -68,9 +70,10 @@ fn finish(
     camera: &Camera,
     cam_from_world: &Pose,
     settings: &RenderSettings,
+    only: Option<&[bool]>,
 ) -> (Images, RenderState) {
     let bins = tiles::bin(&splats, camera);
-    let out = rasterize::rasterize(&splats, &bins, camera, settings.background);
+    let out = rasterize::rasterize_only(&splats, &bins, camera, settings.background, only);
     let images = Images { color: out.color, depth: out.depth, occupancy: out.occupancy };
     let state = RenderState {
         camera: *camera,

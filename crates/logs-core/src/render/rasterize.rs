@@ -15,6 +15,11 @@
 //! cannot reach α ≥ 1/255, so skipping them changes nothing: every pixel sees exactly the operations of the
 //! plain per-pixel loop above, in the same order.
 //! Tile rows are rendered in parallel; every pixel is written by exactly one task.
+//!
+//! [`rasterize_only`] renders the pixels of a mask and leaves the others unrendered (as if no splat reached
+//! them: background colour, zero depth and occupancy, `T_final = 1`, no contributor). A lane outside the mask
+//! never composites, and a vector or tile without a masked pixel is not walked at all; the masked pixels are
+//! those of [`rasterize`], bit for bit (each lane's compositing depends on its own pixel only).
 
 use rayon::prelude::*;
 
@@ -176,7 +181,15 @@ pub(crate) fn chunk_alpha_x8(p: &ChunkParams, e: usize, dx: f32x8, dy: f32x8) ->
     (g, raw, alpha, counts)
 }
 
-fn rasterize_tile(tx: u32, ty: u32, ids: &[u32], masks: &[u32], splats: &[Splat], out: &mut TileOut) {
+fn rasterize_tile(
+    tx: u32,
+    ty: u32,
+    ids: &[u32],
+    masks: &[u32],
+    splats: &[Splat],
+    only: Option<&[bool]>,
+    out: &mut TileOut,
+) {
     let (width, height, background) = (out.width, out.height, out.background);
     let xs = tile_columns(tx);
     let cols = (width - tx * TILE).min(TILE) as usize;
@@ -194,9 +207,14 @@ fn rasterize_tile(tx: u32, ty: u32, ids: &[u32], masks: &[u32], splats: &[Splat]
     for v in 0..TILE_VECS {
         let (r, h) = vector_row_half(v);
         if r < rows && 8 * h < cols {
-            let inside: [f32; 8] = std::array::from_fn(|l| if 8 * h + l < cols { 1.0 } else { 0.0 });
+            let row = (ty * TILE) as usize + r;
+            let wanted = |c: usize| only.is_none_or(|m| m[row * width as usize + (tx * TILE) as usize + c]);
+            let inside: [f32; 8] =
+                std::array::from_fn(|l| if 8 * h + l < cols && wanted(8 * h + l) { 1.0 } else { 0.0 });
             alive[v] = f32x8::from(inside).simd_gt(f32x8::ZERO);
-            live |= 1 << v;
+            if alive[v].any() {
+                live |= 1 << v;
+            }
         }
     }
     let t_min = f32x8::splat(T_MIN);
@@ -277,7 +295,21 @@ fn rasterize_tile(tx: u32, ty: u32, ids: &[u32], masks: &[u32], splats: &[Splat]
 }
 
 pub fn rasterize(splats: &[Splat], bins: &TileBins, camera: &Camera, background: [f32; 3]) -> Rendered {
+    rasterize_only(splats, bins, camera, background, None)
+}
+
+/// [`rasterize`] of the pixels `only` (`[H, W]`) marks, all of them with `None` (see the module contract).
+pub fn rasterize_only(
+    splats: &[Splat],
+    bins: &TileBins,
+    camera: &Camera,
+    background: [f32; 3],
+    only: Option<&[bool]>,
+) -> Rendered {
     let (w, h) = (camera.width as usize, camera.height as usize);
+    if let Some(m) = only {
+        assert_eq!(m.len(), w * h, "the pixel mask is [H, W]");
+    }
     let mut out = Rendered {
         color: vec![0.0; w * h * 3],
         depth: vec![0.0; w * h],
@@ -299,7 +331,7 @@ pub fn rasterize(splats: &[Splat], bins: &TileBins, camera: &Camera, background:
             let mut tile_out = TileOut { width, height, background, color, depth, occupancy, final_t, n_contrib };
             for tx in 0..bins.tiles_x {
                 let t = (ty * bins.tiles_x + tx) as usize;
-                rasterize_tile(tx, ty, bins.tile(t), bins.tile_masks(t), splats, &mut tile_out);
+                rasterize_tile(tx, ty, bins.tile(t), bins.tile_masks(t), splats, only, &mut tile_out);
             }
         });
     out
@@ -309,6 +341,45 @@ pub fn rasterize(splats: &[Splat], bins: &TileBins, camera: &Camera, background:
 mod tests {
     use super::*;
     use crate::rng::Rng;
+
+    #[test]
+    fn masked_pixels_are_rendered_bit_for_bit_and_the_others_left_unrendered() {
+        use crate::render::project::{project, RenderSettings};
+        use crate::synthetic::{random_scene, SceneSpec};
+        use crate::{Camera, Pose};
+        // 150×110: partial edge tiles; the mask leaves whole tiles, whole vectors and single lanes out.
+        let camera = Camera::new(120.0, 120.0, 75.0, 55.0, 150, 110).unwrap();
+        let pose = Pose::identity();
+        let spec = SceneSpec {
+            count: 5_000,
+            sh_degree: 1,
+            depth: (0.5, 6.0),
+            log_scale: (-4.0, -1.0),
+            raw_opacity: (-3.0, 4.0),
+            sh_rest: 0.2,
+        };
+        let g = random_scene(3, &spec, &camera, &pose);
+        let splats = project(&g, &camera, &pose, &RenderSettings::default());
+        let bins = crate::render::tiles::bin(&splats, &camera);
+        let bg = [0.2, 0.3, 0.4];
+        let full = rasterize(&splats, &bins, &camera, bg);
+        let (w, h) = (camera.width as usize, camera.height as usize);
+        let mask: Vec<bool> = (0..w * h).map(|o| (o % w) > 40 && (o * 7919) % 3 == 0).collect();
+        let part = rasterize_only(&splats, &bins, &camera, bg, Some(&mask));
+        for o in 0..w * h {
+            if mask[o] {
+                assert_eq!(part.color[3 * o..3 * o + 3], full.color[3 * o..3 * o + 3]);
+                assert_eq!(
+                    (part.depth[o], part.occupancy[o], part.final_t[o], part.n_contrib[o]),
+                    (full.depth[o], full.occupancy[o], full.final_t[o], full.n_contrib[o])
+                );
+            } else {
+                assert_eq!(part.color[3 * o..3 * o + 3], bg);
+                assert_eq!((part.depth[o], part.occupancy[o], part.final_t[o], part.n_contrib[o]), (0.0, 0.0, 1.0, 0));
+            }
+        }
+        assert!(full.n_contrib.iter().zip(&mask).any(|(&n, &m)| n > 0 && !m), "the mask leaves rendered pixels out");
+    }
 
     #[test]
     fn splat_alpha_is_the_scalar_twin_of_the_simd_lanes() {
