@@ -196,12 +196,13 @@ pub fn bin(splats: &[Splat], camera: &Camera) -> TileBins {
     let bounds = segment_bounds(camera);
     // What the loops below read of each splat, gathered once in depth order: reading `splats` (64 bytes each)
     // in depth order is a cache miss per access, which made those serial loops most of the binning time.
+    // Copied first in a loop that does nothing else, whose independent loads the CPU overlaps; the footprints'
+    // f64 arithmetic between them kept one miss at a time in flight.
     let (footprints, boxes): (Vec<Footprint>, Vec<[u32; 4]>) = order
-        .par_iter()
-        .with_min_len(4096)
-        .map(|&i| {
-            let s = &splats[i as usize];
-            (Footprint::new(s), s.tiles)
+        .par_chunks(4096)
+        .flat_map_iter(|chunk| {
+            let gathered: Vec<Splat> = chunk.iter().map(|&i| splats[i as usize]).collect();
+            gathered.into_iter().map(|s| (Footprint::new(&s), s.tiles))
         })
         .unzip();
 
