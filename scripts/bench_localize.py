@@ -142,6 +142,10 @@ def main() -> None:
             t0 = time.perf_counter()
             out = loc.refine(frame, coarse)
             times.setdefault(name, []).append(time.perf_counter() - t0)
+            # One query end to end: its coarse stage and this refinement.
+            times.setdefault(f"{name} end to end", []).append(
+                times[f"coarse [{variants[name][0]}]"][-1] + times[name][-1]
+            )
             iterations.setdefault(name, []).append(int(out["iterations"]))
             estimates[name][frame.name] = np.asarray(out["cam_from_world"])
             if args.no_align:

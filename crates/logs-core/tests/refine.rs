@@ -13,7 +13,12 @@
 //! brief's 5 mm and 0.1°, with 100 iterations (50 are not enough to cover 2 cm at 1 mm per step).
 
 use logs_core::mask::MaskOptions;
-use logs_core::refine::{refine, AdamOptions, Level, Objective, Query, RefineOptions, RefineResult, Status};
+use std::ops::ControlFlow;
+
+use logs_core::refine::{
+    refine, refine_prepared, AdamOptions, Level, Objective, Query, RefineOptions, RefineResult, Status,
+};
+use logs_core::render::project::Prepared;
 use logs_core::render::{render, Images, RenderSettings};
 use logs_core::se3::{exp, Pose};
 use logs_core::synthetic::room_scene;
@@ -265,4 +270,25 @@ fn the_covariance_is_that_of_the_returned_pose() {
             assert!((ratio - 1.0).abs() < 0.02, "noise {noise}, variance {k}: {ratio} × that at the returned pose");
         }
     }
+}
+
+#[test]
+fn a_prepared_projection_made_once_gives_the_same_refinements() {
+    let s = scene();
+    let q = Query { color: &s.query.color, depth: None, keypoints: None };
+    let options = RefineOptions { max_iterations: 3, ..RefineOptions::gauss_newton() };
+    let prepared = Prepared::new(&s.gaussians);
+    for (cm, deg) in [(2.0, 1.0), (3.0, 1.5)] {
+        let init = perturbed(&s.truth, cm, deg, 1.0);
+        let plain = refine(&s.gaussians, &s.camera, &init, &q, &options).unwrap();
+        let reused =
+            refine_prepared(&s.gaussians, &prepared, &s.camera, &init, &q, &options, |_| ControlFlow::Continue(()))
+                .unwrap();
+        assert_eq!((plain.cam_from_world, plain.covariance), (reused.cam_from_world, reused.covariance));
+        assert_eq!(plain.history, reused.history);
+    }
+    let other = Prepared::new(&room_scene(8, 1000, 3, &s.camera, &s.truth));
+    let err = refine_prepared(&s.gaussians, &other, &s.camera, &s.truth, &q, &options, |_| ControlFlow::Continue(()))
+        .unwrap_err();
+    assert!(err.to_string().contains("prepared projection is of 1000 Gaussians"), "{err}");
 }

@@ -1,7 +1,7 @@
 //! `Gaussians`: a Gaussian map owned by Rust (numpy copies in and out), PLY load/save, and the synthetic room.
 
 use std::path::PathBuf;
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 
 use numpy::PyArrayDyn;
 use pyo3::prelude::*;
@@ -9,6 +9,7 @@ use pyo3::prelude::*;
 use crate::arrays::{finite_f32, rows, to_numpy};
 use crate::convert::{pose_from_numpy, PyCamera};
 use crate::error::{input_error, IntoPyResult};
+use logs_core::render::project::Prepared;
 use logs_core::Gaussians;
 
 /// A Gaussian map: means [N,3], log_scales [N,3], quats [N,4] (wxyz), raw_opacities [N] (logits),
@@ -16,6 +17,20 @@ use logs_core::Gaussians;
 #[pyclass(name = "Gaussians", module = "logs._core", frozen)]
 pub struct PyGaussians {
     pub inner: Arc<Gaussians>,
+    /// The view-independent part of the projection, made on first use by a refinement and kept for the next
+    /// ones (the map is immutable): 4-6 ms of every query on a 150k-Gaussian map otherwise.
+    prepared: OnceLock<Prepared>,
+}
+
+impl PyGaussians {
+    pub fn from_gaussians(g: Gaussians) -> Self {
+        Self { inner: Arc::new(g), prepared: OnceLock::new() }
+    }
+
+    /// [`Prepared`] of the map, made on first use (call without the GIL: it runs on the rayon pool).
+    pub fn prepared(&self) -> &Prepared {
+        self.prepared.get_or_init(|| Prepared::new(&self.inner))
+    }
 }
 
 #[pymethods]
@@ -43,14 +58,14 @@ impl PyGaussians {
             k => return Err(input_error(py, format!("sh must have 1, 4, 9 or 16 coefficients per channel, got {k}"))),
         };
         let g = Gaussians::new(rows(means), rows(log_scales), rows(quats), raw_opacities, sh, degree).py_err(py)?;
-        Ok(Self { inner: Arc::new(g) })
+        Ok(Self::from_gaussians(g))
     }
 
     /// Read a map in the reference 3DGS PLY layout.
     #[staticmethod]
     fn load(py: Python<'_>, path: PathBuf) -> PyResult<Self> {
         let g = py.detach(|| logs_core::ply::read_ply(&path)).py_err(py)?;
-        Ok(Self { inner: Arc::new(g) })
+        Ok(Self::from_gaussians(g))
     }
 
     /// Write the map in the reference 3DGS PLY layout (atomically).
@@ -144,5 +159,5 @@ fn synthetic_scene(
     let pose = pose_from_numpy(cam_from_world)?;
     let cam = camera.inner;
     let g = py.detach(|| build(seed, count, sh_degree, &cam, &pose));
-    Ok(PyGaussians { inner: Arc::new(g) })
+    Ok(PyGaussians::from_gaussians(g))
 }

@@ -17,7 +17,7 @@ use crate::convert::{decimal, pose_from_numpy, pose_to_numpy, PyCamera};
 use crate::error::{input_error, IntoPyResult};
 use crate::gaussians::PyGaussians;
 use logs_core::mask::GradientThreshold;
-use logs_core::refine::{refine_observed, IterationRecord, Loss, Optimizer, Query, RefineOptions, RefineResult};
+use logs_core::refine::{refine_prepared, IterationRecord, Loss, Optimizer, Query, RefineOptions, RefineResult};
 use logs_core::render::{render, RenderSettings};
 
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
@@ -900,7 +900,7 @@ pub fn refine_pose<'py>(
         .detach(|| {
             let query = Query { color: &color, depth: depth.as_deref(), keypoints: keypoints.as_deref() };
             crate::pool::install(|| {
-                refine_observed(&g, &cam, &init, &query, &options, |r| {
+                refine_prepared(&g, gaussians.prepared(), &cam, &init, &query, &options, |r| {
                     callback.call(|| PyIterationRecord { inner: *r })
                 })
             })

@@ -2,8 +2,6 @@
 //! is honoured between chunks) with its typed inputs and reports (`TrainView`, `PseudoTarget`, `TrainConfig`,
 //! `StepReport`), and the pseudo-view helpers. No string-keyed dicts cross the boundary.
 
-use std::sync::Arc;
-
 use numpy::PyArrayDyn;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
@@ -324,7 +322,7 @@ impl PyTrainer {
     /// A snapshot of the current map.
     #[getter]
     fn gaussians(&self) -> PyGaussians {
-        PyGaussians { inner: Arc::new(self.inner.gaussians.clone()) }
+        PyGaussians::from_gaussians(self.inner.gaussians.clone())
     }
 
     /// Iterations done so far.

@@ -168,10 +168,32 @@ pub fn refine_observed(
     init: &Pose,
     query: &Query,
     options: &RefineOptions,
+    observer: impl FnMut(&IterationRecord) -> ControlFlow<()>,
+) -> Result<RefineResult> {
+    // Every render of this refinement sees the same map: its view-independent projection is made once.
+    refine_prepared(gaussians, &Prepared::new(gaussians), camera, init, query, options, observer)
+}
+
+/// [`refine_observed`] with the map's view-independent projection made by the caller (once for all the
+/// queries of one map: [`Prepared::new`] of the same `gaussians`), the same result bit for bit.
+pub fn refine_prepared(
+    gaussians: &Gaussians,
+    prepared: &Prepared,
+    camera: &Camera,
+    init: &Pose,
+    query: &Query,
+    options: &RefineOptions,
     mut observer: impl FnMut(&IterationRecord) -> ControlFlow<()>,
 ) -> Result<RefineResult> {
     let started = Instant::now();
     options.validate()?;
+    if prepared.len() != gaussians.len() {
+        return Err(input_error!(
+            "the prepared projection is of {} Gaussians, the map has {}",
+            prepared.len(),
+            gaussians.len()
+        ));
+    }
     let n_px = camera.num_pixels();
     if query.color.len() != 3 * n_px {
         return Err(input_error!("query colour has {} values, expected {} (H·W·3)", query.color.len(), 3 * n_px));
@@ -186,16 +208,14 @@ pub fn refine_observed(
     }
     let n_params = if options.optimize_brightness { 8 } else { 6 };
 
-    // Every render of this refinement sees the same map: its view-independent projection is made once.
-    let prepared = Prepared::new(gaussians);
     // Full resolution, initial pose: the mask must not be empty.
     let full = Level::new(camera, query, 0, &options.mask)?;
     // Every render is made at its level's selection `M_grad ∪ M_fea` only: no mask, cost or derivative
     // looks at another pixel.
-    let render_init = || render_prepared(gaussians, &prepared, camera, init, &options.settings, Some(&full.selection));
+    let render_init = || render_prepared(gaussians, prepared, camera, init, &options.settings, Some(&full.selection));
     let (init_images, init_state) = render_init();
     let mut init_state = Some(init_state);
-    let init_objective = Objective::new(&full, &init_images.occupancy, options)?.with_prepared(&prepared);
+    let init_objective = Objective::new(&full, &init_images.occupancy, options)?.with_prepared(prepared);
     let mut result = RefineResult {
         cam_from_world: *init,
         a: 0.0,
@@ -223,7 +243,7 @@ pub fn refine_observed(
         let (mut images, mut state) = if index == 0 && pose == *init {
             take_init_render(&mut init_state, &init_images, render_init)
         } else {
-            render_prepared(gaussians, &prepared, &level.camera, &pose, &options.settings, Some(&level.selection))
+            render_prepared(gaussians, prepared, &level.camera, &pose, &options.settings, Some(&level.selection))
         };
         if index == 0 && pose != *init {
             // Coarse levels optimise a biased objective (Gaussians much smaller than a coarse pixel render
@@ -235,7 +255,7 @@ pub fn refine_observed(
                 (images, state) = take_init_render(&mut init_state, &init_images, render_init);
             }
         }
-        let objective = Objective::new(&level, &images.occupancy, options)?.with_prepared(&prepared);
+        let objective = Objective::new(&level, &images.occupancy, options)?.with_prepared(prepared);
         let cost = objective.cost(&images, a, b);
         let start = Evaluation { pose, a, b, images, cost };
         if objective.count == 0 {
