@@ -51,7 +51,7 @@ use wide::f32x8;
 
 use crate::fastmath::mul_add_x8 as fma;
 use crate::gaussians::Gaussians;
-use crate::render::project::{intermediates, Splat, View, ALPHA_MAX, TILE};
+use crate::render::project::{intermediates, view_intermediates, Prepared, Splat, View, ViewTerms, ALPHA_MAX, TILE};
 use crate::render::rasterize::{splat_alpha_x8, splat_rows, TILE_PIXELS, TILE_VECS};
 use crate::render::RenderState;
 use crate::sh;
@@ -74,10 +74,35 @@ pub struct SplatTangents {
     pub color: [[f32; 6]; 3],
 }
 
-fn gaussian_tangents(gaussians: &Gaussians, i: usize, view: &View<f32>, state: &RenderState) -> SplatTangents {
-    let it = intermediates::<f32>(gaussians, i, view, &state.settings).expect("a visible splat projects");
+/// The tangents of visible splat `i`, its projection made again (with the world covariance from `prepared`
+/// when given: the same values).
+fn gaussian_tangents(
+    gaussians: &Gaussians,
+    prepared: Option<&Prepared>,
+    i: usize,
+    view: &View<f32>,
+    state: &RenderState,
+) -> SplatTangents {
+    let it = match prepared {
+        Some(prepared) => view_intermediates(gaussians, prepared, i, view, &state.settings),
+        None => intermediates::<f32>(gaussians, i, view, &state.settings).map(|it| {
+            let v = ViewTerms {
+                tan_clamped: it.tan_clamped,
+                tan_inside: it.tan_inside,
+                jac: it.jac,
+                cov_cam: it.cov_cam,
+                cov2d: it.cov2d,
+                conic: it.conic,
+                mean2d: it.mean2d,
+                dir: it.dir,
+                dir_len: it.dir_len,
+                color_unclamped: it.color_unclamped,
+            };
+            (it.p_cam, v)
+        }),
+    };
+    let (p, it) = it.expect("a visible splat projects");
     let (fx, fy) = (view.fx, view.fy);
-    let p = it.p_cam;
     let (x, y, z) = (p.x, p.y, p.z);
     let z2 = z * z;
     let [tx, ty] = it.tan_clamped;
@@ -156,7 +181,7 @@ pub fn splat_tangents(gaussians: &Gaussians, state: &RenderState) -> Result<Vec<
         .with_min_len(1024)
         .map(|i| {
             if state.splats[i].is_visible() {
-                gaussian_tangents(gaussians, i, &view, state)
+                gaussian_tangents(gaussians, None, i, &view, state)
             } else {
                 SplatTangents::default()
             }
@@ -173,15 +198,18 @@ struct PackedTangents {
 }
 
 impl PackedTangents {
-    fn new(gaussians: &Gaussians, state: &RenderState, used: &[bool]) -> Self {
+    fn new(gaussians: &Gaussians, prepared: Option<&Prepared>, state: &RenderState, used: &[bool]) -> Self {
         let ids: Vec<u32> = (0..used.len() as u32).filter(|&i| used[i as usize]).collect();
         let mut slots = vec![u32::MAX; used.len()];
         for (k, &i) in ids.iter().enumerate() {
             slots[i as usize] = k as u32;
         }
         let view = View::<f32>::new(&state.camera, &state.cam_from_world);
-        let tangents =
-            ids.par_iter().with_min_len(256).map(|&i| gaussian_tangents(gaussians, i as usize, &view, state)).collect();
+        let tangents = ids
+            .par_iter()
+            .with_min_len(256)
+            .map(|&i| gaussian_tangents(gaussians, prepared, i as usize, &view, state))
+            .collect();
         Self { slots, tangents }
     }
 
@@ -499,7 +527,27 @@ where
     R: Send,
     F: Fn(&TileJacobians) -> R + Sync,
 {
+    for_each_tile_prepared(gaussians, None, state, mask, depth, f)
+}
+
+/// [`for_each_tile`], the splats' projections made again for their tangents with the world covariances of
+/// `prepared` (the map's [`Prepared`], when given): the same Jacobians, bit for bit.
+pub fn for_each_tile_prepared<R, F>(
+    gaussians: &Gaussians,
+    prepared: Option<&Prepared>,
+    state: &RenderState,
+    mask: Option<&[bool]>,
+    depth: bool,
+    f: F,
+) -> Result<Vec<Option<R>>>
+where
+    R: Send,
+    F: Fn(&TileJacobians) -> R + Sync,
+{
     crate::grad::check_gaussians(gaussians, state)?;
+    if prepared.is_some_and(|p| p.len() != gaussians.len()) {
+        return Err(input_error!("the prepared projection is not of these Gaussians"));
+    }
     let n = state.camera.num_pixels();
     if let Some(m) = mask {
         if m.len() != n {
@@ -507,7 +555,7 @@ where
         }
     }
     let (used, pixel_counts) = splats_used(state, mask);
-    let tangents = PackedTangents::new(gaussians, state, &used);
+    let tangents = PackedTangents::new(gaussians, prepared, state, &used);
     let bins = &state.bins;
     Ok((0..bins.num_tiles())
         .into_par_iter()

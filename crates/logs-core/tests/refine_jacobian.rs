@@ -13,7 +13,8 @@ mod common;
 
 use common::{fd_scene, random_cotangent, random_pose, small_camera};
 use logs_core::grad::{backward_pose, ImageCotangents};
-use logs_core::jacobian::{for_each_tile, pose_jacobians, PoseJacobians};
+use logs_core::jacobian::{for_each_tile, for_each_tile_prepared, pose_jacobians, PoseJacobians};
+use logs_core::render::project::Prepared;
 use logs_core::render::reference::{render_reference, ReferenceImages};
 use logs_core::render::{render, RenderSettings};
 use logs_core::se3::Pose;
@@ -251,4 +252,19 @@ fn mask_zeroes_only_outside_pixels_and_threads_do_not_matter() {
     };
     let one = run(1);
     assert!(run(3) == one && one == full, "the thread count changed the Jacobians");
+}
+
+#[test]
+fn tangents_from_the_prepared_projection_give_the_same_jacobians() {
+    let camera = Camera::new(130.0, 130.0, 80.0, 60.0, 100, 70).unwrap();
+    let pose = random_pose(4);
+    let g = room_scene(6, 8000, 3, &camera, &pose);
+    let (_, state) = render(&g, &camera, &pose, &RenderSettings::default());
+    let planes = |tj: &logs_core::jacobian::TileJacobians| (tj.color, tj.depth, tj.occupancy);
+    let plain = for_each_tile(&g, &state, None, true, planes).unwrap();
+    let prepared = Prepared::new(&g);
+    let reused = for_each_tile_prepared(&g, Some(&prepared), &state, None, true, planes).unwrap();
+    assert!(plain == reused, "the Jacobians differ");
+    let other = Prepared::new(&room_scene(6, 100, 3, &camera, &pose));
+    assert!(for_each_tile_prepared(&g, Some(&other), &state, None, true, planes).is_err());
 }

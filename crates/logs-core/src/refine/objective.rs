@@ -13,7 +13,7 @@ use rayon::prelude::*;
 
 use crate::gaussians::Gaussians;
 use crate::grad::{backward_pose, ImageCotangents};
-use crate::jacobian::for_each_tile;
+use crate::jacobian::for_each_tile_prepared;
 use crate::render::project::Prepared;
 use crate::render::project::TILE;
 use crate::render::{render, render_prepared, Images, RenderSettings, RenderState};
@@ -296,7 +296,7 @@ impl<'a> Objective<'a> {
         let images = &eval.images;
         let brightness = self.optimize_brightness;
         let depth = self.level.depth.is_some() && self.lambda_geo > 0.0;
-        let tiles = for_each_tile(gaussians, state, Some(&self.mask), depth, |tj| {
+        let tiles = for_each_tile_prepared(gaussians, self.prepared, state, Some(&self.mask), depth, |tj| {
             let mut s = Sums { h: [[0.0; 8]; 8], g: [0.0; 8], cost: 0.0, wrr: 0.0, m: 0 };
             for r in 0..tj.rows {
                 for c in 0..tj.cols {

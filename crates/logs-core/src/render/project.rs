@@ -214,17 +214,17 @@ fn local_covariance<T: RealField + Copy>(
 /// What projecting a Gaussian computes from the view: all of [`Intermediates`] after `p_cam`, given its
 /// camera-space mean and world covariance.
 #[derive(Clone, Copy, Debug)]
-struct ViewTerms<T: RealField + Copy> {
-    tan_clamped: [T; 2],
-    tan_inside: [bool; 2],
-    jac: Matrix2x3<T>,
-    cov_cam: Matrix3<T>,
-    cov2d: Matrix2<T>,
-    conic: Matrix2<T>,
-    mean2d: [T; 2],
-    dir: [T; 3],
-    dir_len: T,
-    color_unclamped: [T; 3],
+pub(crate) struct ViewTerms<T: RealField + Copy> {
+    pub tan_clamped: [T; 2],
+    pub tan_inside: [bool; 2],
+    pub jac: Matrix2x3<T>,
+    pub cov_cam: Matrix3<T>,
+    pub cov2d: Matrix2<T>,
+    pub conic: Matrix2<T>,
+    pub mean2d: [T; 2],
+    pub dir: [T; 3],
+    pub dir_len: T,
+    pub color_unclamped: [T; 3],
 }
 
 /// [`ViewTerms`] of Gaussian `i` with camera-space mean `p_cam` and world covariance `cov3d`; `None` for a
@@ -502,6 +502,20 @@ fn splat_prepared(
         return Splat::default();
     };
     splat_of(v.mean2d, &v.cov2d, &v.conic, p_cam.z, opacity, v.color_unclamped, camera)
+}
+
+/// The camera-space mean and [`ViewTerms`] of a Gaussian that projects (the near/far and opacity culls of
+/// [`intermediates`] passed), with its world covariance from `prepared`: those of [`intermediates`], bit for
+/// bit.
+pub(crate) fn view_intermediates(
+    gaussians: &Gaussians,
+    prepared: &Prepared,
+    i: usize,
+    view: &View<f32>,
+    settings: &RenderSettings,
+) -> Option<(Vector3<f32>, ViewTerms<f32>)> {
+    let p_cam = camera_space_mean(gaussians, i, view);
+    view_terms(gaussians, i, view, settings, p_cam, &prepared.cov3d(i)).map(|v| (p_cam, v))
 }
 
 /// The splat of a projected Gaussian, or an empty one when its bounding box misses the image.
