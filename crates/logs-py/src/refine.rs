@@ -755,7 +755,8 @@ impl PyRefineResult {
     fn mask_pixels(&self) -> usize {
         self.inner.mask_pixels
     }
-    /// Gauss-Newton: the [6,6] covariance of `[ρ; φ]` at the returned pose; Adam: None.
+    /// Gauss-Newton: the [6,6] covariance of `[ρ; φ]` of the returned pose (`H` of the last linearisation
+    /// point, `σ²` of the returned pose; see the core's refine contract); Adam: None.
     #[getter]
     fn covariance<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyArrayDyn<f64>>>> {
         self.inner.covariance.map(|c| to_numpy(py, (0..36).map(|k| c[(k / 6, k % 6)]).collect(), &[6, 6])).transpose()
