@@ -51,7 +51,7 @@ use wide::f32x8;
 
 use crate::fastmath::mul_add_x8 as fma;
 use crate::gaussians::Gaussians;
-use crate::render::project::{intermediates, view_intermediates, Prepared, Splat, View, ViewTerms, ALPHA_MAX, TILE};
+use crate::render::project::{view_intermediates, Prepared, Splat, View, ALPHA_MAX, TILE};
 use crate::render::rasterize::{splat_alpha_x8, splat_rows, TILE_PIXELS, TILE_VECS};
 use crate::render::RenderState;
 use crate::sh;
@@ -83,24 +83,7 @@ fn gaussian_tangents(
     view: &View<f32>,
     state: &RenderState,
 ) -> SplatTangents {
-    let it = match prepared {
-        Some(prepared) => view_intermediates(gaussians, prepared, i, view, &state.settings),
-        None => intermediates::<f32>(gaussians, i, view, &state.settings).map(|it| {
-            let v = ViewTerms {
-                tan_clamped: it.tan_clamped,
-                tan_inside: it.tan_inside,
-                jac: it.jac,
-                cov_cam: it.cov_cam,
-                cov2d: it.cov2d,
-                conic: it.conic,
-                mean2d: it.mean2d,
-                dir: it.dir,
-                dir_len: it.dir_len,
-                color_unclamped: it.color_unclamped,
-            };
-            (it.p_cam, v)
-        }),
-    };
+    let it = view_intermediates(gaussians, prepared, i, view, &state.settings);
     let (p, it) = it.expect("a visible splat projects");
     let (fx, fy) = (view.fx, view.fy);
     let (x, y, z) = (p.x, p.y, p.z);

@@ -505,17 +505,18 @@ fn splat_prepared(
 }
 
 /// The camera-space mean and [`ViewTerms`] of a Gaussian that projects (the near/far and opacity culls of
-/// [`intermediates`] passed), with its world covariance from `prepared`: those of [`intermediates`], bit for
-/// bit.
+/// [`intermediates`] passed), with its world covariance from `prepared` when given: those of
+/// [`intermediates`], bit for bit.
 pub(crate) fn view_intermediates(
     gaussians: &Gaussians,
-    prepared: &Prepared,
+    prepared: Option<&Prepared>,
     i: usize,
     view: &View<f32>,
     settings: &RenderSettings,
 ) -> Option<(Vector3<f32>, ViewTerms<f32>)> {
     let p_cam = camera_space_mean(gaussians, i, view);
-    view_terms(gaussians, i, view, settings, p_cam, &prepared.cov3d(i)).map(|v| (p_cam, v))
+    let cov3d = prepared.map_or_else(|| local_covariance(gaussians, i).4, |p| p.cov3d(i));
+    view_terms(gaussians, i, view, settings, p_cam, &cov3d).map(|v| (p_cam, v))
 }
 
 /// The splat of a projected Gaussian, or an empty one when its bounding box misses the image.
