@@ -152,33 +152,25 @@ impl<'a> Objective<'a> {
         if self.count == 0 {
             return f64::NAN;
         }
-        let t = self.terms(a, b);
-        let w = self.level.camera.width as usize;
-        let rows: Vec<f64> = (0..self.level.camera.height as usize)
-            .into_par_iter()
-            .map(|r| {
-                let mut sum = 0.0;
-                for o in r * w..(r + 1) * w {
-                    if !self.mask[o] {
-                        continue;
-                    }
-                    for ch in 0..3 {
-                        let res = t.ea * images.color[3 * o + ch] as f64 + t.b - self.level.color[3 * o + ch] as f64;
-                        sum += robust(res, t.huber_c).0;
-                    }
-                    if let Some((qd, d)) = self.depth_pair(images, o) {
-                        sum += t.lambda * robust(d - qd, t.huber_d).0;
-                    }
-                }
-                sum
-            })
-            .collect();
-        rows.iter().sum::<f64>() / self.count as f64
+        self.sum_residuals(images, a, b, |r, k| robust(r, k).0).0 / self.count as f64
     }
 
     /// `Σ w r²` over the masked residuals of rendered images at brightness `(a, b)` and their number: the
     /// [`NormalEquations`]' `weighted_squares` and `residuals`, without the Jacobians.
     pub fn weighted_squares(&self, images: &Images, a: f64, b: f64) -> (f64, usize) {
+        self.sum_residuals(images, a, b, |r, k| robust(r, k).2 * r * r)
+    }
+
+    /// `Σ term(r, k)` over the masked colour residuals `r` (Huber threshold `k` of colour) plus
+    /// `Σ λgeo·term(r, k)` over the depth residuals, and the number of residuals: rows in parallel, summed in
+    /// row order.
+    fn sum_residuals(
+        &self,
+        images: &Images,
+        a: f64,
+        b: f64,
+        term: impl Fn(f64, Option<f64>) -> f64 + Sync,
+    ) -> (f64, usize) {
         let t = self.terms(a, b);
         let w = self.level.camera.width as usize;
         let rows: Vec<(f64, usize)> = (0..self.level.camera.height as usize)
@@ -191,19 +183,18 @@ impl<'a> Objective<'a> {
                     }
                     for ch in 0..3 {
                         let res = t.ea * images.color[3 * o + ch] as f64 + t.b - self.level.color[3 * o + ch] as f64;
-                        sum += robust(res, t.huber_c).2 * res * res;
+                        sum += term(res, t.huber_c);
                     }
                     m += 3;
                     if let Some((qd, d)) = self.depth_pair(images, o) {
-                        let res = d - qd;
-                        sum += t.lambda * robust(res, t.huber_d).2 * res * res;
+                        sum += t.lambda * term(d - qd, t.huber_d);
                         m += 1;
                     }
                 }
                 (sum, m)
             })
             .collect();
-        rows.iter().fold((0.0, 0), |(s, m), &(rs, rm)| (s + rs, m + rm))
+        (rows.iter().map(|r| r.0).sum::<f64>(), rows.iter().map(|r| r.1).sum())
     }
 
     /// Render `pose` at this level and evaluate `F`: the iterate and its render state.
