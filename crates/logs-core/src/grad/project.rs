@@ -99,7 +99,7 @@ fn gaussian_backward(
     let (x, y, z) = (p.x, p.y, p.z);
 
     // Colour → SH coefficients and view direction (zero where the clamp at 0 is active).
-    let v_c = [0, 1, 2].map(|ch| if it.color_unclamped[ch] > 0.0 { v_col[ch] } else { 0.0 });
+    let v_c = [0, 1, 2].map(|ch| if it.view.color_unclamped[ch] > 0.0 { v_col[ch] } else { 0.0 });
     let degree = state.settings.sh_degree(gaussians.sh_degree);
     let k_coeffs = crate::gaussians::num_sh_coeffs(degree);
     let mut v_offset = Vector3::zeros();
@@ -107,14 +107,14 @@ fn gaussian_backward(
         let coeffs = gaussians.sh_of(i);
         if degree > 0 {
             let mut dbasis = [[0.0f32; 3]; 16];
-            sh::basis_grad(degree, it.dir, &mut dbasis);
+            sh::basis_grad(degree, it.view.dir, &mut dbasis);
             let mut v_dir = Vector3::<f32>::zeros();
             for (k, db) in dbasis.iter().enumerate().take(k_coeffs).skip(1) {
                 let s = coeffs[3 * k] * v_c[0] + coeffs[3 * k + 1] * v_c[1] + coeffs[3 * k + 2] * v_c[2];
                 v_dir += Vector3::from(*db) * s;
             }
-            let d = Vector3::from(it.dir);
-            v_offset = (v_dir - d * d.dot(&v_dir)) / it.dir_len;
+            let d = Vector3::from(it.view.dir);
+            v_offset = (v_dir - d * d.dot(&v_dir)) / it.view.dir_len;
         }
     }
 
@@ -127,21 +127,21 @@ fn gaussian_backward(
 
     // Conic → 2-D covariance → (Jacobian, camera covariance).
     let g = Matrix2::new(v_conic[0], 0.5 * v_conic[1], 0.5 * v_conic[1], v_conic[2]);
-    let v_cov2d = -(it.conic * g * it.conic);
-    let v_jac = 2.0 * v_cov2d * it.jac * it.cov_cam;
-    let v_cov_cam = it.jac.transpose() * v_cov2d * it.jac;
+    let v_cov2d = -(it.view.conic * g * it.view.conic);
+    let v_jac = 2.0 * v_cov2d * it.view.jac * it.view.cov_cam;
+    let v_cov_cam = it.view.jac.transpose() * v_cov2d * it.view.jac;
 
     // Jacobian → camera-space mean (J00 = fx/z, J02 = −fx·rx/z, J11 = fy/z, J12 = −fy·ry/z).
-    let [rx, ry] = it.tan_clamped;
+    let [rx, ry] = it.view.tan_clamped;
     let z2 = z * z;
     v_p.z += -fx / z2 * v_jac[(0, 0)] - fy / z2 * v_jac[(1, 1)];
-    if it.tan_inside[0] {
+    if it.view.tan_inside[0] {
         v_p.x += -fx / z2 * v_jac[(0, 2)];
         v_p.z += 2.0 * fx * x / (z2 * z) * v_jac[(0, 2)];
     } else {
         v_p.z += fx * rx / z2 * v_jac[(0, 2)];
     }
-    if it.tan_inside[1] {
+    if it.view.tan_inside[1] {
         v_p.y += -fy / z2 * v_jac[(1, 2)];
         v_p.z += 2.0 * fy * y / (z2 * z) * v_jac[(1, 2)];
     } else {
@@ -150,7 +150,7 @@ fn gaussian_backward(
 
     // Pose: translation and rotation through p, the covariance, and the camera centre.
     let w = view.rotation;
-    let a = v_cov_cam * it.cov_cam - it.cov_cam * v_cov_cam;
+    let a = v_cov_cam * it.view.cov_cam - it.view.cov_cam * v_cov_cam;
     let v_phi_cov = Vector3::new(a[(2, 1)] - a[(1, 2)], a[(0, 2)] - a[(2, 0)], a[(1, 0)] - a[(0, 1)]);
     let v_phi = p.cross(&v_p) + v_phi_cov;
     let v_rho = v_p + w * v_offset;
@@ -166,7 +166,7 @@ fn gaussian_backward(
     out.v_sh.fill(0.0);
     if v_c != [0.0; 3] {
         let mut basis = [0.0f32; 16];
-        sh::basis(degree, it.dir, &mut basis);
+        sh::basis(degree, it.view.dir, &mut basis);
         for (k, b) in basis.iter().enumerate().take(k_coeffs) {
             for (ch, v) in v_c.iter().enumerate() {
                 out.v_sh[3 * k + ch] = b * v;

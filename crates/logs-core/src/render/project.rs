@@ -135,20 +135,9 @@ pub struct Intermediates<T: RealField + Copy> {
     pub scales: Vector3<T>,
     pub cov3d: Matrix3<T>,
     pub p_cam: Vector3<T>,
-    /// `x/z`, `y/z` after clamping and whether each was inside the clamp range.
-    pub tan_clamped: [T; 2],
-    pub tan_inside: [bool; 2],
-    pub jac: Matrix2x3<T>,
-    pub cov_cam: Matrix3<T>,
-    pub cov2d: Matrix2<T>,
-    pub conic: Matrix2<T>,
-    pub mean2d: [T; 2],
     pub opacity: T,
-    /// Unit view direction and the distance it was normalised by.
-    pub dir: [T; 3],
-    pub dir_len: T,
-    /// `Σ_k basis_k·sh_k + 0.5` per channel, before the clamp at 0.
-    pub color_unclamped: [T; 3],
+    /// What depends on the view beyond `p_cam`.
+    pub view: ViewTerms<T>,
 }
 
 #[inline(always)]
@@ -211,10 +200,10 @@ fn local_covariance<T: RealField + Copy>(
     (quat_norm, quat, rot, scales, rs * rs.transpose())
 }
 
-/// What projecting a Gaussian computes from the view: all of [`Intermediates`] after `p_cam`, given its
-/// camera-space mean and world covariance.
+/// What projecting a Gaussian computes from the view, given its camera-space mean and world covariance.
 #[derive(Clone, Copy, Debug)]
-pub(crate) struct ViewTerms<T: RealField + Copy> {
+pub struct ViewTerms<T: RealField + Copy> {
+    /// `x/z`, `y/z` after clamping and whether each was inside the clamp range.
     pub tan_clamped: [T; 2],
     pub tan_inside: [bool; 2],
     pub jac: Matrix2x3<T>,
@@ -222,8 +211,10 @@ pub(crate) struct ViewTerms<T: RealField + Copy> {
     pub cov2d: Matrix2<T>,
     pub conic: Matrix2<T>,
     pub mean2d: [T; 2],
+    /// Unit view direction and the distance it was normalised by.
     pub dir: [T; 3],
     pub dir_len: T,
+    /// `Σ_k basis_k·sh_k + 0.5` per channel, before the clamp at 0.
     pub color_unclamped: [T; 3],
 }
 
@@ -314,26 +305,8 @@ pub fn intermediates<T: RealField + Copy>(
         return None;
     }
     let (quat_norm, quat, rot, scales, cov3d) = local_covariance(gaussians, i);
-    let v = view_terms(gaussians, i, view, settings, p_cam, &cov3d)?;
-    Some(Intermediates {
-        quat_norm,
-        quat,
-        rot,
-        scales,
-        cov3d,
-        p_cam,
-        tan_clamped: v.tan_clamped,
-        tan_inside: v.tan_inside,
-        jac: v.jac,
-        cov_cam: v.cov_cam,
-        cov2d: v.cov2d,
-        conic: v.conic,
-        mean2d: v.mean2d,
-        opacity,
-        dir: v.dir,
-        dir_len: v.dir_len,
-        color_unclamped: v.color_unclamped,
-    })
+    let terms = view_terms(gaussians, i, view, settings, p_cam, &cov3d)?;
+    Some(Intermediates { quat_norm, quat, rot, scales, cov3d, p_cam, opacity, view: terms })
 }
 
 /// The view-independent part of projecting each Gaussian of a map — its world covariance, opacity and largest
@@ -479,7 +452,8 @@ fn splat_projected(
     let Some(it) = intermediates::<f32>(gaussians, i, view, settings) else {
         return Splat::default();
     };
-    splat_of(it.mean2d, &it.cov2d, &it.conic, it.p_cam.z, it.opacity, it.color_unclamped, camera)
+    let v = &it.view;
+    splat_of(v.mean2d, &v.cov2d, &v.conic, it.p_cam.z, it.opacity, v.color_unclamped, camera)
 }
 
 /// [`splat`] with the view-independent part taken from `prepared`: the same splat, bit for bit.

@@ -37,11 +37,11 @@ pub fn render_reference(
         .filter_map(|i| {
             let it = intermediates::<f64>(gaussians, i, &view, settings)?;
             let p = Projected {
-                mean: it.mean2d,
-                conic: [it.conic[(0, 0)], it.conic[(0, 1)], it.conic[(1, 1)]],
+                mean: it.view.mean2d,
+                conic: [it.view.conic[(0, 0)], it.view.conic[(0, 1)], it.view.conic[(1, 1)]],
                 depth: it.p_cam.z,
                 opacity: it.opacity,
-                color: it.color_unclamped.map(|c| c.max(0.0)),
+                color: it.view.color_unclamped.map(|c| c.max(0.0)),
             };
             Some((it.p_cam.z, i, p))
         })
