@@ -30,21 +30,32 @@ pub fn exp_neg(x: f32) -> f32 {
 /// [`exp_neg`] on 8 lanes: the same reduction and polynomial, lane by lane.
 #[inline(always)]
 pub fn exp_neg_x8(x: f32x8) -> f32x8 {
+    exp_neg_x8n([x])[0]
+}
+
+/// [`exp_neg_x8`] of `N` vectors, each step applied to all of them before the next, so that their `N`
+/// dependency chains (about 20 operations each) overlap. The same operations per lane, so the same bits.
+#[inline(always)]
+pub fn exp_neg_x8n<const N: usize>(x: [f32x8; N]) -> [f32x8; N] {
     const MAGIC: f32 = 12_582_912.0;
-    let x = x.fast_max(f32x8::splat(-87.0)).fast_min(f32x8::ZERO);
-    let shifted = x * f32x8::splat(std::f32::consts::LOG2_E) + f32x8::splat(MAGIC);
-    let n = shifted - f32x8::splat(MAGIC);
-    let r = x - n * f32x8::splat(0.693_359_4) - n * f32x8::splat(-2.121_944_4e-4);
-    let mut p = f32x8::splat(1.987_569_1e-4);
-    p = p * r + f32x8::splat(1.398_2e-3);
-    p = p * r + f32x8::splat(8.333_452e-3);
-    p = p * r + f32x8::splat(4.166_579_6e-2);
-    p = p * r + f32x8::splat(1.666_666_5e-1);
-    p = p * r + f32x8::splat(0.5);
-    let e = p * r * r + r + f32x8::ONE;
-    let n_bits: u32x8 = wide::bytemuck::cast::<f32x8, u32x8>(shifted) - u32x8::splat(MAGIC.to_bits());
-    let e_bits: u32x8 = wide::bytemuck::cast(e);
-    wide::bytemuck::cast(e_bits + (n_bits << 23u32))
+    let x = x.map(|x| x.fast_max(f32x8::splat(-87.0)).fast_min(f32x8::ZERO));
+    let shifted = x.map(|x| x * f32x8::splat(std::f32::consts::LOG2_E) + f32x8::splat(MAGIC));
+    let r: [f32x8; N] = std::array::from_fn(|k| {
+        let n = shifted[k] - f32x8::splat(MAGIC);
+        x[k] - n * f32x8::splat(0.693_359_4) - n * f32x8::splat(-2.121_944_4e-4)
+    });
+    let mut p = [f32x8::splat(1.987_569_1e-4); N];
+    for c in [1.398_2e-3, 8.333_452e-3, 4.166_579_6e-2, 1.666_666_5e-1, 0.5] {
+        for k in 0..N {
+            p[k] = p[k] * r[k] + f32x8::splat(c);
+        }
+    }
+    std::array::from_fn(|k| {
+        let e = p[k] * r[k] * r[k] + r[k] + f32x8::ONE;
+        let n_bits: u32x8 = wide::bytemuck::cast::<f32x8, u32x8>(shifted[k]) - u32x8::splat(MAGIC.to_bits());
+        let e_bits: u32x8 = wide::bytemuck::cast(e);
+        wide::bytemuck::cast(e_bits + (n_bits << 23u32))
+    })
 }
 
 /// `a·b + c` on 8 lanes: one fused multiply-add where the build targets FMA (`-C target-cpu=native` on
@@ -70,6 +81,21 @@ mod tests {
             let fast = exp_neg_x8(f32x8::from(lanes)).to_array();
             for l in 0..8 {
                 assert_eq!(fast[l], exp_neg(lanes[l]), "x = {}", lanes[l]);
+            }
+        }
+    }
+
+    #[test]
+    fn interleaved_exp_is_exp_neg_x8_lane_for_lane() {
+        for k in 0..5_000 {
+            let xs: [f32x8; 3] = std::array::from_fn(|v| {
+                let lanes =
+                    std::array::from_fn::<f32, 8, _>(|l| -90.0 * ((k * 24 + 8 * v + l) as f32 / 120_000.0) + 0.5);
+                f32x8::from(lanes)
+            });
+            let many = exp_neg_x8n(xs);
+            for v in 0..3 {
+                assert_eq!(many[v].to_array(), exp_neg_x8(xs[v]).to_array());
             }
         }
     }

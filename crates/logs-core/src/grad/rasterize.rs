@@ -16,16 +16,20 @@
 //!
 //! Layout for speed: tiles run in parallel; in a tile, entries are walked back to front, each over the
 //! eight-pixel vectors of its row-segment mask that composited it (lanes up to each pixel's `n_contrib`),
-//! with per-pixel state (`T`, `Q`) in the tile's vectors and the entry's sums in registers. Per-entry sums go
+//! with per-pixel state (`T`, `Q`) in the tile's vectors and the entry's sums in registers; the α of eight
+//! vectors are computed together first (as in the forward pass), then each vector's update in order. Per-entry sums go
 //! to a buffer aligned with the tile lists and are then added per splat in tile order, in parallel over the
 //! splats, so the result does not depend on the thread count.
 
 use rayon::prelude::*;
 
 use crate::render::project::{ALPHA_MAX, TILE};
-use crate::render::rasterize::{splat_alpha_x8, tile_columns, vector_row_half, TILE_VECS};
+use crate::render::rasterize::{alpha_terms_x8n, power_x8, take_batch, tile_columns, vector_row_half, TILE_VECS};
 use crate::render::RenderState;
 use wide::f32x8;
+
+/// Vectors whose α an entry computes together before updating them ([`alpha_terms_x8n`]).
+const BATCH: usize = 8;
 
 const TS: usize = TILE as usize;
 
@@ -126,7 +130,7 @@ fn backward_tile<const DEPTH: bool, const OCCUPANCY: bool>(
             active |= 1 << by_last[next].1;
             next += 1;
         }
-        let mut todo = masks[j] & active;
+        let mut todo = (masks[j] & active) as u64;
         if todo == 0 {
             out[j] = [0.0; 10];
             continue;
@@ -139,43 +143,51 @@ fn backward_tile<const DEPTH: bool, const OCCUPANCY: bool>(
         // Σe·dy², then Σ α T v_channel for r, g, b, depth.
         let mut sum = [f32x8::ZERO; 10];
         while todo != 0 {
-            let k = todo.trailing_zeros() as usize;
-            todo &= todo - 1;
-            let (r, h) = vector_row_half(k);
-            let dx = xs[h] - f32x8::splat(mx);
-            let dy = f32x8::splat(row_y[r] - my);
-            let (g, raw, alpha, counts) = splat_alpha_x8(s, dx, dy);
-            let ok = counts & entry.simd_lt(n_contrib[k]);
-            let inv = f32x8::ONE / (f32x8::ONE - alpha);
-            let t_here = t_state[k] * inv;
-            let w = alpha * t_here;
-            let mut dot = v[0][k].mul_add(c[0], v[1][k].mul_add(c[1], v[2][k] * c[2]));
-            if DEPTH {
-                dot = v[3][k].mul_add(c[3], dot);
+            // The α of up to BATCH vectors first ([`alpha_terms_x8n`]), then each vector's update in order. A
+            // short batch repeats its last vector, whose terms are then not used.
+            let (batch, taken) = take_batch!(todo, BATCH);
+            let offsets = batch.map(|k| {
+                let (r, h) = vector_row_half(k);
+                (xs[h] - f32x8::splat(mx), f32x8::splat(row_y[r] - my))
+            });
+            let [gs, raws, alphas, counts] =
+                alpha_terms_x8n(offsets.map(|(dx, dy)| power_x8(s.conic, dx, dy)), [s.opacity; BATCH]);
+            for b in 0..taken {
+                let k = batch[b];
+                let (dx, dy) = offsets[b];
+                let (g, raw, alpha) = (gs[b], raws[b], alphas[b]);
+                let ok = counts[b] & entry.simd_lt(n_contrib[k]);
+                let inv = f32x8::ONE / (f32x8::ONE - alpha);
+                let t_here = t_state[k] * inv;
+                let w = alpha * t_here;
+                let mut dot = v[0][k].mul_add(c[0], v[1][k].mul_add(c[1], v[2][k] * c[2]));
+                if DEPTH {
+                    dot = v[3][k].mul_add(c[3], dot);
+                }
+                if OCCUPANCY {
+                    dot += v[4][k];
+                }
+                let q = q_state[k];
+                // The clamp at 0.99 has zero derivative where it is active; masked lanes become exact zeros.
+                let dl_dalpha = t_here.mul_sub(dot, q * inv) & (ok & raw.simd_le(alpha_max));
+                let e = g * dl_dalpha;
+                let (edx, edy) = (e * dx, e * dy);
+                sum[0] += e;
+                sum[1] += edx;
+                sum[2] += edy;
+                sum[3] = edx.mul_add(dx, sum[3]);
+                sum[4] = edx.mul_add(dy, sum[4]);
+                sum[5] = edy.mul_add(dy, sum[5]);
+                let mw = w & ok;
+                for ch in 0..3 {
+                    sum[6 + ch] = mw.mul_add(v[ch][k], sum[6 + ch]);
+                }
+                if DEPTH {
+                    sum[9] = mw.mul_add(v[3][k], sum[9]);
+                }
+                q_state[k] = ok.select(w.mul_add(dot, q), q);
+                t_state[k] = ok.select(t_here, t_state[k]);
             }
-            if OCCUPANCY {
-                dot += v[4][k];
-            }
-            let q = q_state[k];
-            // The clamp at 0.99 has zero derivative where it is active; masked lanes become exact zeros.
-            let dl_dalpha = t_here.mul_sub(dot, q * inv) & (ok & raw.simd_le(alpha_max));
-            let e = g * dl_dalpha;
-            let (edx, edy) = (e * dx, e * dy);
-            sum[0] += e;
-            sum[1] += edx;
-            sum[2] += edy;
-            sum[3] = edx.mul_add(dx, sum[3]);
-            sum[4] = edx.mul_add(dy, sum[4]);
-            sum[5] = edy.mul_add(dy, sum[5]);
-            let mw = w & ok;
-            for ch in 0..3 {
-                sum[6 + ch] = mw.mul_add(v[ch][k], sum[6 + ch]);
-            }
-            if DEPTH {
-                sum[9] = mw.mul_add(v[3][k], sum[9]);
-            }
-            q_state[k] = ok.select(w.mul_add(dot, q), q);
-            t_state[k] = ok.select(t_here, t_state[k]);
         }
         let m = sum.map(|lanes| lanes.reduce_add());
         let [a, b, cc] = s.conic;

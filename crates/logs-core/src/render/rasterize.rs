@@ -11,7 +11,10 @@
 //! `v % 16`, columns `8·(v / 16)..+8`). The list is taken [`CHUNK`] entries at a time (their parameters
 //! gathered as structure-of-arrays); each vector still compositing then walks, front to back with its state
 //! in registers, the chunk's entries whose row-segment mask ([`TileBins::masks`]) reaches it, branch-free
-//! over its lanes, and drops out for good once its last lane stopped. Segments outside an entry's mask
+//! over its lanes, and drops out for good once its last lane stopped. It takes those entries eight at a time
+//! and computes their α first, the eight exponentials interleaved, then composites them in order: one α is a
+//! chain of about 20 dependent operations, which the CPU cannot overlap on its own (1.25× on the frustum
+//! scene). Segments outside an entry's mask
 //! cannot reach α ≥ 1/255, so skipping them changes nothing: every pixel sees exactly the operations of the
 //! plain per-pixel loop above, in the same order.
 //! Tile rows are rendered in parallel; every pixel is written by exactly one task.
@@ -26,8 +29,8 @@ use rayon::prelude::*;
 use super::project::{Splat, ALPHA_MAX, ALPHA_MIN, TILE, T_MIN};
 use super::tiles::TileBins;
 use crate::camera::Camera;
-use crate::fastmath::{exp_neg, exp_neg_x8};
-use wide::f32x8;
+use crate::fastmath::{exp_neg, exp_neg_x8n};
+use wide::{f32x8, u32x8};
 
 pub(crate) const TILE_PIXELS: usize = (TILE * TILE) as usize;
 const TS: usize = TILE as usize;
@@ -71,19 +74,54 @@ pub(crate) fn splat_rows(s: &Splat, ty: u32) -> (usize, usize) {
     }
 }
 
-/// A splat's per-pixel terms on 8 lanes: `G = exp(power)`, the raw `opacity·G`, the clamped α, and the mask
-/// of lanes where it counts (`power ≤ 0` and `α ≥ 1/255`). Shared by the forward and backward passes so
-/// both see the same α.
+/// `power = −½ dᵀ conic d` on 8 lanes (the one expression every pass uses, so all see the same bits).
+#[inline(always)]
+pub(crate) fn power_x8(conic: [f32; 3], dx: f32x8, dy: f32x8) -> f32x8 {
+    let [a, b, c] = conic.map(f32x8::splat);
+    f32x8::splat(-0.5) * (a * dx * dx + c * dy * dy) - b * dx * dy
+}
+
+/// The per-lane terms of `N` (power, opacity) pairs: `G = exp(power)`, the raw `opacity·G`, the clamped α,
+/// and the mask of lanes where it counts (`power ≤ 0` and `α ≥ 1/255`). The `N` exponentials are interleaved
+/// ([`exp_neg_x8n`]): each is a chain of about 20 dependent operations, and the CPU does not look far enough
+/// ahead to overlap them one at a time. Lane for lane the operations of [`splat_alpha_x8`].
+#[inline(always)]
+pub(crate) fn alpha_terms_x8n<const N: usize>(power: [f32x8; N], opacity: [f32; N]) -> [[f32x8; N]; 4] {
+    let g = exp_neg_x8n(power);
+    let raw: [f32x8; N] = std::array::from_fn(|k| f32x8::splat(opacity[k]) * g[k]);
+    let alpha = raw.map(|r| r.fast_min(f32x8::splat(ALPHA_MAX)));
+    let counts = std::array::from_fn(|k| power[k].simd_le(f32x8::ZERO) & alpha[k].simd_ge(f32x8::splat(ALPHA_MIN)));
+    [g, raw, alpha, counts]
+}
+
+/// A splat's per-pixel terms on 8 lanes ([`alpha_terms_x8n`] of one): shared by the forward and backward
+/// passes so both see the same α.
 #[inline(always)]
 pub(crate) fn splat_alpha_x8(s: &Splat, dx: f32x8, dy: f32x8) -> (f32x8, f32x8, f32x8, f32x8) {
-    let [a, b, c] = s.conic.map(f32x8::splat);
-    let power = f32x8::splat(-0.5) * (a * dx * dx + c * dy * dy) - b * dx * dy;
-    let g = exp_neg_x8(power);
-    let raw = f32x8::splat(s.opacity) * g;
-    let alpha = raw.fast_min(f32x8::splat(ALPHA_MAX));
-    let counts = power.simd_le(f32x8::ZERO) & alpha.simd_ge(f32x8::splat(ALPHA_MIN));
+    let [[g], [raw], [alpha], [counts]] = alpha_terms_x8n([power_x8(s.conic, dx, dy)], [s.opacity]);
     (g, raw, alpha, counts)
 }
+
+/// `take_batch!(bits, N)`: the lowest `N` set bits of the `u64` variable `bits`, taken out of it, as
+/// `([usize; N], taken)`; a short batch repeats its last index (whose results the caller then does not use).
+/// `bits` must not be empty. A macro, not a function: through a `&mut` the compiler kept `bits` in memory,
+/// which cost the rasterizer loops that use it 5–10 %.
+macro_rules! take_batch {
+    ($bits:ident, $n:expr) => {{
+        let mut batch = [0usize; $n];
+        let mut taken = 0;
+        while taken < $n && $bits != 0 {
+            batch[taken] = $bits.trailing_zeros() as usize;
+            $bits &= $bits - 1;
+            taken += 1;
+        }
+        for k in taken..$n {
+            batch[k] = batch[taken - 1];
+        }
+        (batch, taken)
+    }};
+}
+pub(crate) use take_batch;
 
 /// The scalar twin of [`splat_alpha_x8`]: splat `s`'s α at pixel centre `(x, y)` (the same operations, so
 /// the same bits), or `None` where the rasterizer skips it (`power > 0` or `α < 1/255`).
@@ -108,6 +146,8 @@ struct TileOut<'a> {
 
 /// Entries of a tile list gathered at a time (their parameters as structure-of-arrays).
 pub(crate) const CHUNK: usize = 64;
+/// Entries whose α a vector computes together before compositing them ([`chunk_alphas_x8n`]).
+const BATCH: usize = 8;
 
 /// The compositing parameters of up to [`CHUNK`] consecutive entries of a tile list.
 pub(crate) struct ChunkParams {
@@ -148,16 +188,21 @@ impl ChunkParams {
 }
 
 /// `cover[v]`: bit `e` set when entry `e` of the chunk may reach vector `v` (bit `v` of its mask), for the
-/// vectors in `wanted`.
+/// vectors in `wanted`. Eight entries at a time: bit `v` of their masks shifted to the sign bit and the
+/// eight sign bits collected at once (one pass per vector a group reaches, not one per mask bit).
 #[inline]
 pub(crate) fn transpose_masks(masks: &[u32], wanted: u32, cover: &mut [u64; TILE_VECS]) {
     *cover = [0; TILE_VECS];
-    for (e, &m) in masks.iter().enumerate() {
-        let mut m = m & wanted;
-        while m != 0 {
-            let v = m.trailing_zeros() as usize;
-            cover[v] |= 1 << e;
-            m &= m - 1;
+    for (g, group) in masks.chunks(8).enumerate() {
+        let mut lanes = [0u32; 8];
+        lanes[..group.len()].copy_from_slice(group);
+        let mut todo = wanted & lanes.iter().fold(0, |a, &m| a | m);
+        let lanes = u32x8::from(lanes);
+        while todo != 0 {
+            let v = todo.trailing_zeros();
+            todo &= todo - 1;
+            let signs: f32x8 = wide::bytemuck::cast(lanes << (31 - v));
+            cover[v as usize] |= (signs.to_bitmask() as u64) << (8 * g);
         }
     }
 }
@@ -168,17 +213,15 @@ pub(crate) fn vector_row_half(v: usize) -> (usize, usize) {
     (v % TS, v / TS)
 }
 
-/// The per-lane terms of entry `e` of a chunk at eight pixels, as [`splat_alpha_x8`] computes them for the
-/// splat (the same operations, so the same bits).
+/// The clamped α and counting mask of `N` entries of a chunk at the eight pixels `(x, y)` ([`alpha_terms_x8n`]).
 #[inline(always)]
-pub(crate) fn chunk_alpha_x8(p: &ChunkParams, e: usize, dx: f32x8, dy: f32x8) -> (f32x8, f32x8, f32x8, f32x8) {
-    let (a, b, c) = (f32x8::splat(p.conic[0][e]), f32x8::splat(p.conic[1][e]), f32x8::splat(p.conic[2][e]));
-    let power = f32x8::splat(-0.5) * (a * dx * dx + c * dy * dy) - b * dx * dy;
-    let g = exp_neg_x8(power);
-    let raw = f32x8::splat(p.opacity[e]) * g;
-    let alpha = raw.fast_min(f32x8::splat(ALPHA_MAX));
-    let counts = power.simd_le(f32x8::ZERO) & alpha.simd_ge(f32x8::splat(ALPHA_MIN));
-    (g, raw, alpha, counts)
+fn chunk_alphas_x8n<const N: usize>(p: &ChunkParams, entries: &[usize; N], x: f32x8, y: f32) -> [[f32x8; N]; 2] {
+    let power = entries.map(|e| {
+        let conic = [p.conic[0][e], p.conic[1][e], p.conic[2][e]];
+        power_x8(conic, x - f32x8::splat(p.mx[e]), f32x8::splat(y - p.my[e]))
+    });
+    let [_, _, alpha, counts] = alpha_terms_x8n(power, entries.map(|e| p.opacity[e]));
+    [alpha, counts]
 }
 
 fn rasterize_tile(
@@ -244,27 +287,29 @@ fn rasterize_tile(
             let y = (ty * TILE) as f32 + r as f32 + 0.5;
             let (mut tv, mut rv, mut gv, mut bv, mut dv, mut nv, mut av) =
                 (t[v], rgb[0][v], rgb[1][v], rgb[2][v], dep[v], n_contrib[v], alive[v]);
-            while entries != 0 {
-                let e = entries.trailing_zeros() as usize;
-                entries &= entries - 1;
-                let dx = x - f32x8::splat(params.mx[e]);
-                let dy = f32x8::splat(y - params.my[e]);
-                let (_, _, alpha, counts) = chunk_alpha_x8(&params, e, dx, dy);
-                let next_t = tv * (f32x8::ONE - alpha);
-                let ok = av & counts;
-                let stop = ok & next_t.simd_lt(t_min);
-                let contrib = ok & !stop;
-                let w = (alpha * tv) & contrib;
-                rv += w * f32x8::splat(params.color[0][e]);
-                gv += w * f32x8::splat(params.color[1][e]);
-                bv += w * f32x8::splat(params.color[2][e]);
-                dv += w * f32x8::splat(params.depth[e]);
-                tv = contrib.select(next_t, tv);
-                nv = contrib.select(f32x8::splat((j0 + e + 1) as f32), nv);
-                av &= !stop;
-                if stop.any() && !av.any() {
-                    live &= !(1 << v);
-                    break;
+            'walk: while entries != 0 {
+                // The α of the next BATCH entries first, their exponentials interleaved: each is a chain of
+                // about 20 dependent operations that the compositing waits for, and the CPU does not look far
+                // enough ahead to overlap them by itself. A short batch repeats its last entry.
+                let (batch, taken) = take_batch!(entries, BATCH);
+                let [alphas, counts] = chunk_alphas_x8n(&params, &batch, x, y);
+                for ((&e, &alpha), &counts) in batch[..taken].iter().zip(&alphas).zip(&counts) {
+                    let next_t = tv * (f32x8::ONE - alpha);
+                    let ok = av & counts;
+                    let stop = ok & next_t.simd_lt(t_min);
+                    let contrib = ok & !stop;
+                    let w = (alpha * tv) & contrib;
+                    rv += w * f32x8::splat(params.color[0][e]);
+                    gv += w * f32x8::splat(params.color[1][e]);
+                    bv += w * f32x8::splat(params.color[2][e]);
+                    dv += w * f32x8::splat(params.depth[e]);
+                    tv = contrib.select(next_t, tv);
+                    nv = contrib.select(f32x8::splat((j0 + e + 1) as f32), nv);
+                    av &= !stop;
+                    if stop.any() && !av.any() {
+                        live &= !(1 << v);
+                        break 'walk;
+                    }
                 }
             }
             (t[v], rgb[0][v], rgb[1][v], rgb[2][v], dep[v], n_contrib[v], alive[v]) = (tv, rv, gv, bv, dv, nv, av);
@@ -379,6 +424,24 @@ mod tests {
             }
         }
         assert!(full.n_contrib.iter().zip(&mask).any(|(&n, &m)| n > 0 && !m), "the mask leaves rendered pixels out");
+    }
+
+    #[test]
+    fn transposed_masks_list_the_entries_reaching_each_vector() {
+        let mut rng = Rng::new(11);
+        for len in [1usize, 7, 8, 9, 33, CHUNK] {
+            let masks: Vec<u32> = (0..len)
+                .map(|_| (rng.uniform(0.0, 1.0) * 4294967295.0) as u32 & (rng.uniform(0.0, 1.0) * 4294967295.0) as u32)
+                .collect();
+            let wanted = (rng.uniform(0.0, 1.0) * 4294967295.0) as u32;
+            let mut cover = [u64::MAX; TILE_VECS];
+            transpose_masks(&masks, wanted, &mut cover);
+            for v in 0..TILE_VECS {
+                let want =
+                    (0..len).filter(|&e| wanted >> v & 1 == 1 && masks[e] >> v & 1 == 1).fold(0u64, |a, e| a | 1 << e);
+                assert_eq!(cover[v], want, "vector {v} of {len} entries");
+            }
+        }
     }
 
     #[test]
