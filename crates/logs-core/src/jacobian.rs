@@ -38,7 +38,8 @@
 //! A splat is applied to a group only where the forward pass composited it: lanes on the rows of its bounding
 //! box (the forward's row restriction), up to each pixel's last contributor. An entry whose row segments (the
 //! bins' conservative masks) miss every group is skipped before its data are read, and so is a group it
-//! misses, lies outside of, or counts in no lane of. The list's splats and tangents are copied 32 entries at
+//! misses, lies outside of, or counts in no lane of. The α of the groups an entry reaches are computed four
+//! at a time, their exponentials interleaved (as in the rasterizer), before each group's update. The list's splats and tangents are copied 32 entries at
 //! a time before they are applied: read one by one at the head of the long per-entry work, each waited for
 //! memory (the list is in depth order, scattered over the map's arrays). Pixels outside the mask get zero
 //! Jacobians. [`for_each_tile`] hands each tile's Jacobians to a closure (the Gauss-Newton normal equations
@@ -52,7 +53,7 @@ use wide::f32x8;
 use crate::fastmath::mul_add_x8 as fma;
 use crate::gaussians::Gaussians;
 use crate::render::project::{view_intermediates, Prepared, Splat, View, ALPHA_MAX, TILE};
-use crate::render::rasterize::{splat_alpha_x8, splat_rows, TILE_PIXELS, TILE_VECS};
+use crate::render::rasterize::{alpha_terms_x8n, power_x8, splat_rows, take_batch, TILE_PIXELS, TILE_VECS};
 use crate::render::RenderState;
 use crate::sh;
 use crate::{input_error, Result};
@@ -60,6 +61,8 @@ use crate::{input_error, Result};
 const TS: usize = TILE as usize;
 /// List entries gathered at a time by [`tile_jacobians`].
 const GATHER: usize = 32;
+/// Pixel groups whose α an entry computes together before their updates ([`alpha_terms_x8n`]).
+const JBATCH: usize = 4;
 
 /// Forward derivatives of one splat's screen-space parameters with respect to `δ = [ρ; φ]` (each `[6]`).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -415,54 +418,65 @@ fn tile_jacobians<const DEPTH: bool>(
                 std::array::from_fn(|ch| std::array::from_fn(|m| f32x8::splat(st.color[ch][m])));
             let entry = f32x8::splat(j as f32);
             let (row_lo, row_hi) = (f32x8::splat(r0f), f32x8::splat(r1f));
+            // The groups this entry may reach, their α computed JBATCH at a time ([`alpha_terms_x8n`]).
+            let mut reach_bits = 0u64;
             for k in 0..groups {
                 let b = bounds[k];
-                if j >= group_max[k]
-                    || entry_segments & segments[k] == 0
-                    || b[3] < r0f
-                    || b[2] >= r1f
-                    || b[1] < cx0
-                    || b[0] > cx1
+                if j < group_max[k]
+                    && entry_segments & segments[k] != 0
+                    && b[3] >= r0f
+                    && b[2] < r1f
+                    && b[1] >= cx0
+                    && b[0] <= cx1
                 {
-                    continue;
+                    reach_bits |= 1 << k;
                 }
-                let dx = xs[k] - f32x8::splat(mx);
-                let dy = (rows_of[k] + f32x8::splat(y0)) - f32x8::splat(my);
-                let (_, raw, alpha, counts) = splat_alpha_x8(s, dx, dy);
-                let in_rows = rows_of[k].simd_ge(row_lo) & rows_of[k].simd_lt(row_hi);
-                let ok = counts & in_rows & entry.simd_lt(n_contrib[k]);
-                if !ok.any() {
-                    continue;
-                }
-                let a = &mut acc[k];
-                let a_eff = alpha & ok;
-                // dα = α·dpower where the clamp is inactive; the lanes that do not count give exact zeros.
-                let s_alpha = alpha & (ok & raw.simd_le(alpha_max));
-                // ∂power/∂mean = (a dx + b dy, c dy + b dx); ∂power/∂(a, b, c) = (−dx²/2, −dx dy, −dy²/2).
-                let p_mx = s_alpha * (ca * dx + cb * dy);
-                let p_my = s_alpha * (cc * dy + cb * dx);
-                let p_a = -(s_alpha * half * dx * dx);
-                let p_b = -(s_alpha * dx * dy);
-                let p_c = -(s_alpha * half * dy * dy);
-                let tk = a.t;
-                let w = a_eff * tk;
-                for m in 0..6 {
-                    let d_alpha =
-                        fma(p_c, d_c[m], fma(p_b, d_b[m], fma(p_a, d_a[m], fma(p_my, d_my[m], p_mx * d_mx[m]))));
-                    // u = d(α T) = T dα + α dT.
-                    let u = fma(tk, d_alpha, a_eff * a.dt[m]);
-                    for ch in 0..3 {
-                        let dc = &mut a.dc[6 * ch + m];
-                        // The colour moves with the translation only (the camera centre).
-                        *dc = if m < 3 { fma(w, d_col[ch][m], fma(col[ch], u, *dc)) } else { fma(col[ch], u, *dc) };
+            }
+            while reach_bits != 0 {
+                let (batch, taken) = take_batch!(reach_bits, JBATCH);
+                let offsets =
+                    batch.map(|k| (xs[k] - f32x8::splat(mx), (rows_of[k] + f32x8::splat(y0)) - f32x8::splat(my)));
+                let [_, raws, alphas, counts] =
+                    alpha_terms_x8n(offsets.map(|(dx, dy)| power_x8(s.conic, dx, dy)), [s.opacity; JBATCH]);
+                for b in 0..taken {
+                    let k = batch[b];
+                    let (dx, dy) = offsets[b];
+                    let (raw, alpha) = (raws[b], alphas[b]);
+                    let in_rows = rows_of[k].simd_ge(row_lo) & rows_of[k].simd_lt(row_hi);
+                    let ok = counts[b] & in_rows & entry.simd_lt(n_contrib[k]);
+                    if !ok.any() {
+                        continue;
                     }
-                    if DEPTH {
-                        a.dd[m] = fma(w, d_z[m], fma(z, u, a.dd[m]));
+                    let a = &mut acc[k];
+                    let a_eff = alpha & ok;
+                    // dα = α·dpower where the clamp is inactive; the lanes that do not count give exact zeros.
+                    let s_alpha = alpha & (ok & raw.simd_le(alpha_max));
+                    // ∂power/∂mean = (a dx + b dy, c dy + b dx); ∂power/∂(a, b, c) = (−dx²/2, −dx dy, −dy²/2).
+                    let p_mx = s_alpha * (ca * dx + cb * dy);
+                    let p_my = s_alpha * (cc * dy + cb * dx);
+                    let p_a = -(s_alpha * half * dx * dx);
+                    let p_b = -(s_alpha * dx * dy);
+                    let p_c = -(s_alpha * half * dy * dy);
+                    let tk = a.t;
+                    let w = a_eff * tk;
+                    for m in 0..6 {
+                        let d_alpha =
+                            fma(p_c, d_c[m], fma(p_b, d_b[m], fma(p_a, d_a[m], fma(p_my, d_my[m], p_mx * d_mx[m]))));
+                        // u = d(α T) = T dα + α dT.
+                        let u = fma(tk, d_alpha, a_eff * a.dt[m]);
+                        for ch in 0..3 {
+                            let dc = &mut a.dc[6 * ch + m];
+                            // The colour moves with the translation only (the camera centre).
+                            *dc = if m < 3 { fma(w, d_col[ch][m], fma(col[ch], u, *dc)) } else { fma(col[ch], u, *dc) };
+                        }
+                        if DEPTH {
+                            a.dd[m] = fma(w, d_z[m], fma(z, u, a.dd[m]));
+                        }
+                        // dT_{i+1} = dT_i (1 − α) − T dα = dT_i − u.
+                        a.dt[m] -= u;
                     }
-                    // dT_{i+1} = dT_i (1 − α) − T dα = dT_i − u.
-                    a.dt[m] -= u;
+                    a.t = ok.select(tk * (f32x8::ONE - alpha), tk);
                 }
-                a.t = ok.select(tk * (f32x8::ONE - alpha), tk);
             }
         }
     }

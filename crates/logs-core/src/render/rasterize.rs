@@ -84,7 +84,7 @@ pub(crate) fn power_x8(conic: [f32; 3], dx: f32x8, dy: f32x8) -> f32x8 {
 /// The per-lane terms of `N` (power, opacity) pairs: `G = exp(power)`, the raw `opacity·G`, the clamped α,
 /// and the mask of lanes where it counts (`power ≤ 0` and `α ≥ 1/255`). The `N` exponentials are interleaved
 /// ([`exp_neg_x8n`]): each is a chain of about 20 dependent operations, and the CPU does not look far enough
-/// ahead to overlap them one at a time. Lane for lane the operations of [`splat_alpha_x8`].
+/// ahead to overlap them one at a time. Lane for lane the operations of [`splat_alpha`].
 #[inline(always)]
 pub(crate) fn alpha_terms_x8n<const N: usize>(power: [f32x8; N], opacity: [f32; N]) -> [[f32x8; N]; 4] {
     let g = exp_neg_x8n(power);
@@ -92,14 +92,6 @@ pub(crate) fn alpha_terms_x8n<const N: usize>(power: [f32x8; N], opacity: [f32; 
     let alpha = raw.map(|r| r.fast_min(f32x8::splat(ALPHA_MAX)));
     let counts = std::array::from_fn(|k| power[k].simd_le(f32x8::ZERO) & alpha[k].simd_ge(f32x8::splat(ALPHA_MIN)));
     [g, raw, alpha, counts]
-}
-
-/// A splat's per-pixel terms on 8 lanes ([`alpha_terms_x8n`] of one): shared by the forward and backward
-/// passes so both see the same α.
-#[inline(always)]
-pub(crate) fn splat_alpha_x8(s: &Splat, dx: f32x8, dy: f32x8) -> (f32x8, f32x8, f32x8, f32x8) {
-    let [[g], [raw], [alpha], [counts]] = alpha_terms_x8n([power_x8(s.conic, dx, dy)], [s.opacity]);
-    (g, raw, alpha, counts)
 }
 
 /// `take_batch!(bits, N)`: the lowest `N` set bits of the `u64` variable `bits`, taken out of it, as
@@ -123,7 +115,7 @@ macro_rules! take_batch {
 }
 pub(crate) use take_batch;
 
-/// The scalar twin of [`splat_alpha_x8`]: splat `s`'s α at pixel centre `(x, y)` (the same operations, so
+/// The scalar twin of [`alpha_terms_x8n`]: splat `s`'s α at pixel centre `(x, y)` (the same operations, so
 /// the same bits), or `None` where the rasterizer skips it (`power > 0` or `α < 1/255`).
 pub fn splat_alpha(s: &Splat, x: f32, y: f32) -> Option<f32> {
     let (dx, dy) = (x - s.mean2d[0], y - s.mean2d[1]);
@@ -460,8 +452,8 @@ mod tests {
             let x0 = (rng.uniform(0.0, 640.0) as f32).floor() + 0.5;
             let y = (rng.uniform(0.0, 480.0) as f32).floor() + 0.5;
             let xs = f32x8::from(std::array::from_fn::<f32, 8, _>(|l| x0 + l as f32));
-            let (_, _, alpha, counts) =
-                splat_alpha_x8(&s, xs - f32x8::splat(s.mean2d[0]), f32x8::splat(y - s.mean2d[1]));
+            let power = power_x8(s.conic, xs - f32x8::splat(s.mean2d[0]), f32x8::splat(y - s.mean2d[1]));
+            let [_, _, [alpha], [counts]] = alpha_terms_x8n([power], [s.opacity]);
             let (alpha, counts) = (alpha.to_array(), counts.to_bitmask());
             for l in 0..8 {
                 let want = splat_alpha(&s, x0 + l as f32, y);
