@@ -14,13 +14,15 @@
 //!
 //! A Gaussian whose mean lies so far outside the image that an upper bound of its bounding box misses it is
 //! culled before its covariance and colour are computed (`surely_outside`): the same splats, most of a map's
-//! projection cost saved when the view sees a part of it.
+//! projection cost saved when the view sees a part of it. With a [`Prepared`] map the test runs on eight
+//! Gaussians at a time (`surely_outside_x8`, the same operations lane for lane, so the same answers).
 //!
 //! `intermediates` is generic over the float type: the fast path runs it in f32, the plain reference renderer
 //! and the finite-difference tests in f64, so both render the very same function.
 
 use nalgebra::{Matrix2, Matrix2x3, Matrix3, RealField, Vector3};
 use rayon::prelude::*;
+use wide::f32x8;
 
 use crate::camera::Camera;
 use crate::gaussians::{GaussianSet, Gaussians};
@@ -320,6 +322,8 @@ pub struct Prepared {
     opacity: Vec<f32>,
     /// `exp(2·max log scale)`, the bound [`surely_outside`] uses.
     var_max: Vec<f32>,
+    /// [`box_level`] of the opacity.
+    level: Vec<f32>,
 }
 
 impl Prepared {
@@ -333,9 +337,11 @@ impl Prepared {
                 [c[(0, 0)], c[(0, 1)], c[(0, 2)], c[(1, 1)], c[(1, 2)], c[(2, 2)]]
             })
             .collect();
-        let opacity = gaussians.raw_opacities.par_iter().with_min_len(4096).map(|&raw| sigmoid(raw)).collect();
+        let opacity: Vec<f32> =
+            gaussians.raw_opacities.par_iter().with_min_len(4096).map(|&raw| sigmoid(raw)).collect();
         let var_max = gaussians.log_scales.par_iter().with_min_len(4096).map(|&ls| largest_variance(ls)).collect();
-        Self { cov3d, opacity, var_max }
+        let level = opacity.par_iter().with_min_len(4096).map(|&o| box_level(o)).collect();
+        Self { cov3d, opacity, var_max, level }
     }
 
     /// The number of Gaussians it was prepared for.
@@ -410,6 +416,60 @@ fn surely_outside_at(
     box_misses_image(mean, [half_width(jx, tx), half_width(jy, ty)], camera)
 }
 
+/// [`surely_outside_at`] of the eight prepared Gaussians `i0..i0 + 8` (bit `l` for `i0 + l`; lanes past the
+/// end of the map are set): the same operations lane for lane, so the same answers, eight at a time.
+#[inline]
+fn surely_outside_x8(
+    gaussians: &Gaussians,
+    prepared: &Prepared,
+    i0: usize,
+    view: &View<f32>,
+    camera: &Camera,
+    settings: &RenderSettings,
+) -> u32 {
+    let n = (gaussians.len() - i0).min(8);
+    let lanes = |f: &dyn Fn(usize) -> f32, pad: f32| {
+        f32x8::from(std::array::from_fn::<f32, 8, _>(|l| if l < n { f(i0 + l) } else { pad }))
+    };
+    let m: [f32x8; 3] = std::array::from_fn(|k| lanes(&|i| gaussians.means[i][k], 0.0));
+    // `camera_space_mean`'s `W·μ + t`, in its order: the columns of `W` scaled and summed, then `t`.
+    let r = &view.rotation;
+    let p: [f32x8; 3] = std::array::from_fn(|row| {
+        let w = |col: usize| f32x8::splat(r[(row, col)]);
+        w(0) * m[0] + w(1) * m[1] + w(2) * m[2] + f32x8::splat(view.translation[row])
+    });
+    // Lanes past the end: opacity 0, culled below.
+    let opacity = lanes(&|i| prepared.opacity[i], 0.0);
+    let var_max = lanes(&|i| prepared.var_max[i], 0.0);
+    let level = lanes(&|i| prepared.level[i], 0.0);
+    let z = p[2];
+    let culled = z.simd_lt(f32x8::splat(settings.near))
+        | z.simd_gt(f32x8::splat(settings.far))
+        | opacity.simd_lt(f32x8::splat(ALPHA_MIN));
+    let clamp = |t: f32x8, lim: (f32, f32)| {
+        // `f32::clamp(t, lo, hi)`: lo below lo, hi above hi, else t (the lanes' t are finite or culled).
+        let t = t.simd_lt(f32x8::splat(-lim.0)).select(f32x8::splat(-lim.0), t);
+        t.simd_gt(f32x8::splat(lim.1)).select(f32x8::splat(lim.1), t)
+    };
+    let tx = clamp(p[0] / z, view.lim_x);
+    let ty = clamp(p[1] / z, view.lim_y);
+    let (jx, jy) = (f32x8::splat(view.fx) / z, f32x8::splat(view.fy) / z);
+    let half_width = |j: f32x8, t: f32x8| {
+        let var = j * j * (f32x8::ONE + t * t) * var_max + f32x8::splat(COV2D_DILATION as f32);
+        ((level * var).sqrt() * f32x8::splat(1.0001) + f32x8::splat(0.01)) * f32x8::splat(1.0 + OUTSIDE_MARGIN)
+            + f32x8::splat(OUTSIDE_SLACK_PX)
+    };
+    let (ex, ey) = (half_width(jx, tx), half_width(jy, ty));
+    let mx = f32x8::splat(view.fx) * p[0] / z + f32x8::splat(view.cx);
+    let my = f32x8::splat(view.fy) * p[1] / z + f32x8::splat(view.cy);
+    let (w, h) = (f32x8::splat(camera.width as f32), f32x8::splat(camera.height as f32));
+    // `box_misses_image`: NaN compares false, a miss.
+    let inside =
+        (mx + ex).simd_ge(f32x8::ZERO) & (mx - ex).simd_le(w) & (my + ey).simd_ge(f32x8::ZERO) & (my - ey).simd_le(h);
+    let outside = culled | !inside;
+    outside.to_bitmask() | (u32::MAX << n) & 0xff
+}
+
 /// The level of `dᵀ Σ'⁻¹ d` where `opacity·G = 1/255`: the edge of a splat's bounding box.
 #[inline(always)]
 fn box_level(opacity: f32) -> f32 {
@@ -456,7 +516,8 @@ fn splat_projected(
     splat_of(v.mean2d, &v.cov2d, &v.conic, it.p_cam.z, it.opacity, v.color_unclamped, camera)
 }
 
-/// [`splat`] with the view-independent part taken from `prepared`: the same splat, bit for bit.
+/// [`splat`] of a Gaussian that [`surely_outside_x8`] kept, with the view-independent part taken from
+/// `prepared`: the same splat, bit for bit.
 #[inline]
 fn splat_prepared(
     gaussians: &Gaussians,
@@ -467,15 +528,11 @@ fn splat_prepared(
     settings: &RenderSettings,
 ) -> Splat {
     let p_cam = camera_space_mean(gaussians, i, view);
-    let opacity = prepared.opacity[i];
-    if surely_outside_at(p_cam, opacity, prepared.var_max[i], view, camera, settings) {
-        return Splat::default();
-    }
-    // `intermediates`' own culls: `surely_outside_at` has made the near/far and opacity ones already.
+    // `intermediates`' own culls: `surely_outside_x8` has made the near/far and opacity ones already.
     let Some(v) = view_terms(gaussians, i, view, settings, p_cam, &prepared.cov3d(i)) else {
         return Splat::default();
     };
-    splat_of(v.mean2d, &v.cov2d, &v.conic, p_cam.z, opacity, v.color_unclamped, camera)
+    splat_of(v.mean2d, &v.cov2d, &v.conic, p_cam.z, prepared.opacity[i], v.color_unclamped, camera)
 }
 
 /// The camera-space mean and [`ViewTerms`] of a Gaussian that projects (the near/far and opacity culls of
@@ -550,11 +607,20 @@ pub fn project_prepared(
 ) -> Vec<Splat> {
     assert_eq!(prepared.len(), gaussians.len(), "Prepared made for another map");
     let view = View::<f32>::new(camera, cam_from_world);
-    (0..gaussians.len())
-        .into_par_iter()
-        .with_min_len(1024)
-        .map(|i| splat_prepared(gaussians, prepared, i, &view, camera, settings))
-        .collect()
+    let mut splats = vec![Splat::default(); gaussians.len()];
+    // Eight Gaussians at a time through the early test, which most of a map fails in any one view.
+    splats.par_chunks_mut(1024).enumerate().for_each(|(c, out)| {
+        for (b, block) in out.chunks_mut(8).enumerate() {
+            let i0 = 1024 * c + 8 * b;
+            let outside = surely_outside_x8(gaussians, prepared, i0, &view, camera, settings);
+            for (l, s) in block.iter_mut().enumerate() {
+                if outside >> l & 1 == 0 {
+                    *s = splat_prepared(gaussians, prepared, i0 + l, &view, camera, settings);
+                }
+            }
+        }
+    });
+    splats
 }
 
 #[cfg(test)]
@@ -597,6 +663,32 @@ mod tests {
         // The test has teeth only if the early test does skip most of what the full projection culls.
         assert!(skipped > culled * 3 / 4, "skipped {skipped} of {culled} culled");
         assert!(culled < g.len(), "some Gaussians must be visible");
+    }
+
+    #[test]
+    fn the_eight_lane_early_test_answers_as_the_scalar_one() {
+        let (g, camera, _) = straddling_scene();
+        let prepared = Prepared::new(&g);
+        let settings = RenderSettings { near: 0.3, far: 7.0, ..Default::default() };
+        let turned = Pose::new(
+            nalgebra::Rotation3::from_euler_angles(-0.2, 0.3, 0.1).into_inner(),
+            nalgebra::Vector3::new(-0.2, 0.1, 0.4),
+        )
+        .unwrap();
+        let mut outside = 0;
+        for pose in [Pose::identity(), turned] {
+            let view = View::<f32>::new(&camera, &pose);
+            // Steps of 8 from 0 and a last partial block (the scene's size is not a multiple of 8 from 4).
+            for i0 in (0..g.len()).step_by(8).chain([g.len() - 4]) {
+                let bits = surely_outside_x8(&g, &prepared, i0, &view, &camera, &settings);
+                for l in 0..8 {
+                    let want = i0 + l >= g.len() || surely_outside(&g, i0 + l, &view, &camera, &settings);
+                    assert_eq!(bits >> l & 1 == 1, want, "Gaussian {}", i0 + l);
+                    outside += usize::from(want && i0 + l < g.len());
+                }
+            }
+        }
+        assert!(outside > 1000 && outside < 2 * g.len() * 9 / 10, "the scene must have Gaussians both ways: {outside}");
     }
 
     #[test]
