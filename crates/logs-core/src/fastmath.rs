@@ -86,17 +86,23 @@ mod tests {
     }
 
     #[test]
-    fn interleaved_exp_is_exp_neg_x8_lane_for_lane() {
-        for k in 0..5_000 {
-            let xs: [f32x8; 3] = std::array::from_fn(|v| {
-                let lanes =
-                    std::array::from_fn::<f32, 8, _>(|l| -90.0 * ((k * 24 + 8 * v + l) as f32 / 120_000.0) + 0.5);
-                f32x8::from(lanes)
+    fn interleaved_exp_is_the_scalar_exp_lane_for_lane() {
+        // N = 8 and 4 are what the rasterizer and the Jacobians use; 3 is an odd one.
+        fn check<const N: usize>(k: usize) {
+            let xs: [[f32; 8]; N] = std::array::from_fn(|v| {
+                std::array::from_fn(|l| -90.0 * ((k * 8 * N + 8 * v + l) as f32 / (2_500.0 * 8.0 * N as f32)) + 0.5)
             });
-            let many = exp_neg_x8n(xs);
-            for v in 0..3 {
-                assert_eq!(many[v].to_array(), exp_neg_x8(xs[v]).to_array());
+            let many = exp_neg_x8n(xs.map(f32x8::from));
+            for v in 0..N {
+                for l in 0..8 {
+                    assert_eq!(many[v].to_array()[l].to_bits(), exp_neg(xs[v][l]).to_bits(), "x = {}", xs[v][l]);
+                }
             }
+        }
+        for k in 0..2_500 {
+            check::<8>(k);
+            check::<4>(k);
+            check::<3>(k);
         }
     }
 

@@ -39,9 +39,10 @@
 //! box (the forward's row restriction), up to each pixel's last contributor. An entry whose row segments (the
 //! bins' conservative masks) miss every group is skipped before its data are read, and so is a group it
 //! misses, lies outside of, or counts in no lane of. The α of the groups an entry reaches are computed four
-//! at a time, their exponentials interleaved (as in the rasterizer), before each group's update. The list's splats and tangents are copied 32 entries at
-//! a time before they are applied: read one by one at the head of the long per-entry work, each waited for
-//! memory (the list is in depth order, scattered over the map's arrays). Pixels outside the mask get zero
+//! at a time, their exponentials interleaved (as in the rasterizer), before each group's update. The list's
+//! splats and tangents are copied 32 entries at a time before they are applied: read one by one at the head
+//! of the long per-entry work, each waited for memory (the list is in depth order, scattered over the map's
+//! arrays). Pixels outside the mask get zero
 //! Jacobians. [`for_each_tile`] hands each tile's Jacobians to a closure (the Gauss-Newton normal equations
 //! are reduced there, per tile, without storing full-image Jacobians) and returns the results in tile order;
 //! [`pose_jacobians`] assembles images.
@@ -418,7 +419,8 @@ fn tile_jacobians<const DEPTH: bool>(
                 std::array::from_fn(|ch| std::array::from_fn(|m| f32x8::splat(st.color[ch][m])));
             let entry = f32x8::splat(j as f32);
             let (row_lo, row_hi) = (f32x8::splat(r0f), f32x8::splat(r1f));
-            // The groups this entry may reach, their α computed JBATCH at a time ([`alpha_terms_x8n`]).
+            // The groups this entry may reach, their α computed JBATCH at a time ([`alpha_terms_x8n`]). The bounds
+            // are finite (a binned splat's box is), so these comparisons are the negation of the old skip test.
             let mut reach_bits = 0u64;
             for k in 0..groups {
                 let b = bounds[k];

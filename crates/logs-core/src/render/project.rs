@@ -311,18 +311,19 @@ pub fn intermediates<T: RealField + Copy>(
     Some(Intermediates { quat_norm, quat, rot, scales, cov3d, p_cam, opacity, view: terms })
 }
 
-/// The view-independent part of projecting each Gaussian of a map — its world covariance, opacity and largest
-/// variance — computed once for many views: a query's refinement renders the same map 10–20 times, and this
-/// part (a normalised quaternion, four exponentials, `R S Sᵀ Rᵀ`) is most of a visible Gaussian's projection.
+/// The view-independent part of projecting each Gaussian of a map — its world covariance, opacity, largest
+/// variance and box level — computed once for many views: a query's refinement renders the same map 10–20
+/// times, and this part (a normalised quaternion, four exponentials, `R S Sᵀ Rᵀ`) is most of a visible
+/// Gaussian's projection.
 /// [`project_prepared`] with it gives exactly the splats of [`project`].
 #[derive(Clone, Debug)]
 pub struct Prepared {
     /// Upper triangle `(00, 01, 02, 11, 12, 22)` of `Σ`.
     cov3d: Vec<[f32; 6]>,
     opacity: Vec<f32>,
-    /// `exp(2·max log scale)`, the bound [`surely_outside`] uses.
+    /// `exp(2·max log scale)`, the bound of the early outside test ([`surely_outside_x8`]).
     var_max: Vec<f32>,
-    /// [`box_level`] of the opacity.
+    /// [`box_level`] of the opacity (the same bits as the scalar test's own).
     level: Vec<f32>,
 }
 
@@ -447,7 +448,7 @@ fn surely_outside_x8(
         | z.simd_gt(f32x8::splat(settings.far))
         | opacity.simd_lt(f32x8::splat(ALPHA_MIN));
     let clamp = |t: f32x8, lim: (f32, f32)| {
-        // `f32::clamp(t, lo, hi)`: lo below lo, hi above hi, else t (the lanes' t are finite or culled).
+        // `f32::clamp(t, lo, hi)`'s answers: lo below lo, hi above hi, else t (NaN passes through in both).
         let t = t.simd_lt(f32x8::splat(-lim.0)).select(f32x8::splat(-lim.0), t);
         t.simd_gt(f32x8::splat(lim.1)).select(f32x8::splat(lim.1), t)
     };
@@ -467,6 +468,7 @@ fn surely_outside_x8(
     let inside =
         (mx + ex).simd_ge(f32x8::ZERO) & (mx - ex).simd_le(w) & (my + ey).simd_ge(f32x8::ZERO) & (my - ey).simd_le(h);
     let outside = culled | !inside;
+    // Lanes past the end are culled already (opacity 0); the mask says so without relying on it.
     outside.to_bitmask() | (u32::MAX << n) & 0xff
 }
 
@@ -678,7 +680,7 @@ mod tests {
         let mut outside = 0;
         for pose in [Pose::identity(), turned] {
             let view = View::<f32>::new(&camera, &pose);
-            // Steps of 8 from 0 and a last partial block (the scene's size is not a multiple of 8 from 4).
+            // Blocks of 8 from 0, and one starting 4 before the end, whose last 4 lanes lie past the map.
             for i0 in (0..g.len()).step_by(8).chain([g.len() - 4]) {
                 let bits = surely_outside_x8(&g, &prepared, i0, &view, &camera, &settings);
                 for l in 0..8 {

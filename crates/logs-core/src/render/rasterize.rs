@@ -14,9 +14,8 @@
 //! over its lanes, and drops out for good once its last lane stopped. It takes those entries eight at a time
 //! and computes their α first, the eight exponentials interleaved, then composites them in order: one α is a
 //! chain of about 20 dependent operations, which the CPU cannot overlap on its own (1.25× on the frustum
-//! scene). Segments outside an entry's mask
-//! cannot reach α ≥ 1/255, so skipping them changes nothing: every pixel sees exactly the operations of the
-//! plain per-pixel loop above, in the same order.
+//! scene). Segments outside an entry's mask cannot reach α ≥ 1/255, so skipping them changes nothing: every
+//! pixel sees exactly the operations of the plain per-pixel loop above, in the same order.
 //! Tile rows are rendered in parallel; every pixel is written by exactly one task.
 //!
 //! [`rasterize_only`] renders the pixels of a mask and leaves the others unrendered (as if no splat reached
