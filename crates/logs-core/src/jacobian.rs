@@ -42,10 +42,9 @@
 //! at a time, their exponentials interleaved (as in the rasterizer), before each group's update. The list's
 //! splats and tangents are copied 32 entries at a time before they are applied: read one by one at the head
 //! of the long per-entry work, each waited for memory (the list is in depth order, scattered over the map's
-//! arrays). Pixels outside the mask get zero
-//! Jacobians. [`for_each_tile`] hands each tile's Jacobians to a closure (the Gauss-Newton normal equations
-//! are reduced there, per tile, without storing full-image Jacobians) and returns the results in tile order;
-//! [`pose_jacobians`] assembles images.
+//! arrays). Pixels outside the mask get zero Jacobians. [`for_each_tile`] hands each tile's Jacobians to a
+//! closure (the Gauss-Newton normal equations are reduced there, per tile, without storing full-image
+//! Jacobians) and returns the results in tile order; [`pose_jacobians`] assembles images.
 
 use nalgebra::{Matrix2, Matrix2x3, Matrix3x2, Vector3};
 use rayon::prelude::*;

@@ -17,9 +17,9 @@
 //! Layout for speed: tiles run in parallel; in a tile, entries are walked back to front, each over the
 //! eight-pixel vectors of its row-segment mask that composited it (lanes up to each pixel's `n_contrib`),
 //! with per-pixel state (`T`, `Q`) in the tile's vectors and the entry's sums in registers; the α of eight
-//! vectors are computed together first (as in the forward pass), then each vector's update in order. Per-entry sums go
-//! to a buffer aligned with the tile lists and are then added per splat in tile order, in parallel over the
-//! splats, so the result does not depend on the thread count.
+//! vectors are computed together first (as in the forward pass), then each vector's update in order.
+//! Per-entry sums go to a buffer aligned with the tile lists and are then added per splat in tile order, in
+//! parallel over the splats, so the result does not depend on the thread count.
 
 use rayon::prelude::*;
 

@@ -385,19 +385,7 @@ fn surely_outside(
 ) -> bool {
     let p_cam = camera_space_mean(gaussians, i, view);
     let opacity = sigmoid(gaussians.raw_opacities[i]);
-    surely_outside_at(p_cam, opacity, largest_variance(gaussians.log_scales[i]), view, camera, settings)
-}
-
-/// [`surely_outside`] from the camera-space mean, the opacity and the largest variance.
-#[inline]
-fn surely_outside_at(
-    p_cam: Vector3<f32>,
-    opacity: f32,
-    var_max: f32,
-    view: &View<f32>,
-    camera: &Camera,
-    settings: &RenderSettings,
-) -> bool {
+    let var_max = largest_variance(gaussians.log_scales[i]);
     let z = p_cam.z;
     if z < settings.near || z > settings.far {
         return true;
@@ -417,7 +405,7 @@ fn surely_outside_at(
     box_misses_image(mean, [half_width(jx, tx), half_width(jy, ty)], camera)
 }
 
-/// [`surely_outside_at`] of the eight prepared Gaussians `i0..i0 + 8` (bit `l` for `i0 + l`; lanes past the
+/// [`surely_outside`] of the eight prepared Gaussians `i0..i0 + 8` (bit `l` for `i0 + l`; lanes past the
 /// end of the map are set): the same operations lane for lane, so the same answers, eight at a time.
 #[inline]
 fn surely_outside_x8(
