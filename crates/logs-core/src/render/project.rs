@@ -14,8 +14,12 @@
 //!
 //! A Gaussian whose mean lies so far outside the image that an upper bound of its bounding box misses it is
 //! culled before its covariance and colour are computed (`surely_outside`): the same splats, most of a map's
-//! projection cost saved when the view sees a part of it. With a [`Prepared`] map the test runs on eight
-//! Gaussians at a time (`surely_outside_x8`, the same operations lane for lane, so the same answers).
+//! projection cost saved when the view sees a part of it.
+//!
+//! [`project`] and [`project_prepared`] run eight Gaussians at a time: the early test (`surely_outside_x8`),
+//! then the Gaussians it keeps, packed, through the covariance, conic and colour (`project_x8`). Each lane does
+//! the scalar path's operations in its order, so the splats are those of [`splat`] bit for bit (tested); the
+//! scalar path stays the reference, and the backward pass recomputes with it.
 //!
 //! `intermediates` is generic over the float type: the fast path runs it in f32, the plain reference renderer
 //! and the finite-difference tests in f64, so both render the very same function.
@@ -28,6 +32,8 @@ use crate::camera::Camera;
 use crate::gaussians::{GaussianSet, Gaussians};
 use crate::se3::Pose;
 use crate::sh;
+
+use super::project_x8::{local_covariance_x8, splats_x8, Lanes};
 
 /// Rendering settings shared by all stages.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -405,32 +411,31 @@ fn surely_outside(
     box_misses_image(mean, [half_width(jx, tx), half_width(jy, ty)], camera)
 }
 
-/// [`surely_outside`] of the eight prepared Gaussians `i0..i0 + 8` (bit `l` for `i0 + l`; lanes past the
-/// end of the map are set): the same operations lane for lane, so the same answers, eight at a time.
+/// [`surely_outside`] of the eight Gaussians `i0..i0 + 8` (bit `l` for `i0 + l`; lanes past the end of the
+/// map are set), given their opacities, largest variances and box levels (lanes past the end: 0): the same
+/// operations lane for lane, so the same answers, eight at a time.
 #[inline]
+#[allow(clippy::too_many_arguments)]
 fn surely_outside_x8(
     gaussians: &Gaussians,
-    prepared: &Prepared,
     i0: usize,
+    opacity: f32x8,
+    var_max: f32x8,
+    level: f32x8,
     view: &View<f32>,
     camera: &Camera,
     settings: &RenderSettings,
 ) -> u32 {
     let n = (gaussians.len() - i0).min(8);
-    let lanes = |f: &dyn Fn(usize) -> f32, pad: f32| {
-        f32x8::from(std::array::from_fn::<f32, 8, _>(|l| if l < n { f(i0 + l) } else { pad }))
-    };
-    let m: [f32x8; 3] = std::array::from_fn(|k| lanes(&|i| gaussians.means[i][k], 0.0));
+    let m: [f32x8; 3] = std::array::from_fn(|k| {
+        f32x8::from(std::array::from_fn::<f32, 8, _>(|l| if l < n { gaussians.means[i0 + l][k] } else { 0.0 }))
+    });
     // `camera_space_mean`'s `W·μ + t`, in its order: the columns of `W` scaled and summed, then `t`.
     let r = &view.rotation;
     let p: [f32x8; 3] = std::array::from_fn(|row| {
         let w = |col: usize| f32x8::splat(r[(row, col)]);
         w(0) * m[0] + w(1) * m[1] + w(2) * m[2] + f32x8::splat(view.translation[row])
     });
-    // Lanes past the end: opacity 0, culled below.
-    let opacity = lanes(&|i| prepared.opacity[i], 0.0);
-    let var_max = lanes(&|i| prepared.var_max[i], 0.0);
-    let level = lanes(&|i| prepared.level[i], 0.0);
     let z = p[2];
     let culled = z.simd_lt(f32x8::splat(settings.near))
         | z.simd_gt(f32x8::splat(settings.far))
@@ -503,26 +508,7 @@ fn splat_projected(
         return Splat::default();
     };
     let v = &it.view;
-    splat_of(v.mean2d, &v.cov2d, &v.conic, it.p_cam.z, it.opacity, v.color_unclamped, camera)
-}
-
-/// [`splat`] of a Gaussian that [`surely_outside_x8`] kept, with the view-independent part taken from
-/// `prepared`: the same splat, bit for bit.
-#[inline]
-fn splat_prepared(
-    gaussians: &Gaussians,
-    prepared: &Prepared,
-    i: usize,
-    view: &View<f32>,
-    camera: &Camera,
-    settings: &RenderSettings,
-) -> Splat {
-    let p_cam = camera_space_mean(gaussians, i, view);
-    // `intermediates`' own culls: `surely_outside_x8` has made the near/far and opacity ones already.
-    let Some(v) = view_terms(gaussians, i, view, settings, p_cam, &prepared.cov3d(i)) else {
-        return Splat::default();
-    };
-    splat_of(v.mean2d, &v.cov2d, &v.conic, p_cam.z, prepared.opacity[i], v.color_unclamped, camera)
+    splat_of(v.mean2d, &v.cov2d, &v.conic, it.p_cam.z, it.opacity, box_level(it.opacity), v.color_unclamped, camera)
 }
 
 /// The camera-space mean and [`ViewTerms`] of a Gaussian that projects (the near/far and opacity culls of
@@ -542,17 +528,18 @@ pub(crate) fn view_intermediates(
 
 /// The splat of a projected Gaussian, or an empty one when its bounding box misses the image.
 #[inline]
-fn splat_of(
+#[allow(clippy::too_many_arguments)]
+pub(super) fn splat_of(
     mean2d: [f32; 2],
     cov2d: &Matrix2<f32>,
     conic: &Matrix2<f32>,
     depth: f32,
     opacity: f32,
+    level: f32,
     color_unclamped: [f32; 3],
     camera: &Camera,
 ) -> Splat {
-    // Ellipse bounding box at the level set where opacity·G = 1/255.
-    let level = box_level(opacity);
+    // Ellipse bounding box at the level set where opacity·G = 1/255 (`level` = `box_level(opacity)`).
     let (ex, ey) = (box_half_width(level, cov2d[(0, 0)]), box_half_width(level, cov2d[(1, 1)]));
     let [mx, my] = mean2d;
     if box_misses_image(mean2d, [ex, ey], camera) {
@@ -579,11 +566,19 @@ fn splat_of(
 /// Project all Gaussians in parallel. `[N]` splats, index-aligned with the Gaussians.
 pub fn project(gaussians: &Gaussians, camera: &Camera, cam_from_world: &Pose, settings: &RenderSettings) -> Vec<Splat> {
     let view = View::<f32>::new(camera, cam_from_world);
-    (0..gaussians.len())
-        .into_par_iter()
-        .with_min_len(1024)
-        .map(|i| splat(gaussians, i, &view, camera, settings))
-        .collect()
+    let early = |i0: usize, n: usize, opacity: &mut [f32], level: &mut [f32]| {
+        // As `Prepared::new` and `surely_outside` compute them.
+        let mut var_max = [0.0f32; 8];
+        for l in 0..n {
+            opacity[l] = sigmoid(gaussians.raw_opacities[i0 + l]);
+            var_max[l] = largest_variance(gaussians.log_scales[i0 + l]);
+            level[l] = box_level(opacity[l]);
+        }
+        let lanes = |v: &[f32]| f32x8::from(std::array::from_fn::<f32, 8, _>(|l| if l < n { v[l] } else { 0.0 }));
+        let (opacity, level) = (lanes(opacity), lanes(level));
+        surely_outside_x8(gaussians, i0, opacity, f32x8::from(var_max), level, &view, camera, settings)
+    };
+    project_chunks(gaussians, early, |index| local_covariance_x8(gaussians, index), &view, camera, settings)
 }
 
 /// [`project`] with the view-independent part from `prepared` (made by [`Prepared::new`] for these Gaussians):
@@ -597,17 +592,61 @@ pub fn project_prepared(
 ) -> Vec<Splat> {
     assert_eq!(prepared.len(), gaussians.len(), "Prepared made for another map");
     let view = View::<f32>::new(camera, cam_from_world);
+    let early = |i0: usize, n: usize, opacity: &mut [f32], level: &mut [f32]| {
+        opacity.copy_from_slice(&prepared.opacity[i0..i0 + n]);
+        level.copy_from_slice(&prepared.level[i0..i0 + n]);
+        let lanes = |v: &[f32]| f32x8::from(std::array::from_fn::<f32, 8, _>(|l| if l < n { v[i0 + l] } else { 0.0 }));
+        let (opacity, var_max, level) = (lanes(&prepared.opacity), lanes(&prepared.var_max), lanes(&prepared.level));
+        surely_outside_x8(gaussians, i0, opacity, var_max, level, &view, camera, settings)
+    };
+    let cov3d = |index: &[usize; 8]| {
+        let c: [[f32; 6]; 8] = std::array::from_fn(|l| prepared.cov3d[index[l]]);
+        std::array::from_fn(|k| f32x8::from(std::array::from_fn::<f32, 8, _>(|l| c[l][k])))
+    };
+    project_chunks(gaussians, early, cov3d, &view, camera, settings)
+}
+
+/// Gaussians per parallel task of the projection.
+const CHUNK: usize = 1024;
+
+/// The splats of all Gaussians, a chunk per task: the early test eight at a time (`early(i0, n, opacity,
+/// level)` answers the bits of `i0..i0 + n` and fills in their opacities and box levels), then the Gaussians
+/// it keeps, eight at a time through [`splats_x8`] with their world covariances from `cov3d(indices)`.
+fn project_chunks(
+    gaussians: &Gaussians,
+    early: impl Fn(usize, usize, &mut [f32], &mut [f32]) -> u32 + Sync,
+    cov3d: impl Fn(&[usize; 8]) -> [f32x8; 6] + Sync,
+    view: &View<f32>,
+    camera: &Camera,
+    settings: &RenderSettings,
+) -> Vec<Splat> {
     let mut splats = vec![Splat::default(); gaussians.len()];
-    // Eight Gaussians at a time through the early test, which most of a map fails in any one view.
-    splats.par_chunks_mut(1024).enumerate().for_each(|(c, out)| {
-        for (b, block) in out.chunks_mut(8).enumerate() {
-            let i0 = 1024 * c + 8 * b;
-            let outside = surely_outside_x8(gaussians, prepared, i0, &view, camera, settings);
-            for (l, s) in block.iter_mut().enumerate() {
+    splats.par_chunks_mut(CHUNK).enumerate().for_each(|(c, out)| {
+        let first = CHUNK * c;
+        let (mut opacity, mut level) = ([0.0f32; CHUNK], [0.0f32; CHUNK]);
+        // Most of a map fails the early test in any one view: the rest is packed so that all eight lanes work.
+        let mut kept = [0usize; CHUNK];
+        let mut num_kept = 0;
+        for i0 in (first..first + out.len()).step_by(8) {
+            let (j, n) = (i0 - first, (first + out.len() - i0).min(8));
+            let outside = early(i0, n, &mut opacity[j..j + n], &mut level[j..j + n]);
+            for l in 0..n {
                 if outside >> l & 1 == 0 {
-                    *s = splat_prepared(gaussians, prepared, i0 + l, &view, camera, settings);
+                    kept[num_kept] = i0 + l;
+                    num_kept += 1;
                 }
             }
+        }
+        for group in kept[..num_kept].chunks(8) {
+            // Lanes past the group's end repeat its last Gaussian; their splats are not written.
+            let index: [usize; 8] = std::array::from_fn(|l| group[l.min(group.len() - 1)]);
+            let lanes = Lanes {
+                index,
+                cov3d: cov3d(&index),
+                opacity: index.map(|i| opacity[i - first]),
+                level: index.map(|i| level[i - first]),
+            };
+            splats_x8(gaussians, &lanes, group.len(), view, camera, settings, |l, splat| out[index[l] - first] = splat);
         }
     });
     splats
@@ -670,7 +709,12 @@ mod tests {
             let view = View::<f32>::new(&camera, &pose);
             // Blocks of 8 from 0, and one starting 4 before the end, whose last 4 lanes lie past the map.
             for i0 in (0..g.len()).step_by(8).chain([g.len() - 4]) {
-                let bits = surely_outside_x8(&g, &prepared, i0, &view, &camera, &settings);
+                let n = (g.len() - i0).min(8);
+                let lanes =
+                    |v: &[f32]| f32x8::from(std::array::from_fn::<f32, 8, _>(|l| if l < n { v[i0 + l] } else { 0.0 }));
+                let (opacity, var_max, level) =
+                    (lanes(&prepared.opacity), lanes(&prepared.var_max), lanes(&prepared.level));
+                let bits = surely_outside_x8(&g, i0, opacity, var_max, level, &view, &camera, &settings);
                 for l in 0..8 {
                     let want = i0 + l >= g.len() || surely_outside(&g, i0 + l, &view, &camera, &settings);
                     assert_eq!(bits >> l & 1 == 1, want, "Gaussian {}", i0 + l);
@@ -679,6 +723,34 @@ mod tests {
             }
         }
         assert!(outside > 1000 && outside < 2 * g.len() * 9 / 10, "the scene must have Gaussians both ways: {outside}");
+    }
+
+    /// A splat as bits: equal floats are not enough for "the same render".
+    fn splat_bits(s: &Splat) -> ([u32; 7], [u32; 3], [u32; 4], [u32; 2]) {
+        let f = [s.mean2d[0], s.mean2d[1], s.conic[0], s.conic[1], s.conic[2], s.depth, s.opacity];
+        (f.map(f32::to_bits), s.color.map(f32::to_bits), s.tiles, s.extent.map(f32::to_bits))
+    }
+
+    #[test]
+    fn the_eight_lane_projection_gives_the_scalar_splats_bit_for_bit() {
+        let (g, camera, _) = straddling_scene();
+        let turned = Pose::new(
+            nalgebra::Rotation3::from_euler_angles(0.3, 0.2, -0.1).into_inner(),
+            nalgebra::Vector3::new(-0.1, 0.2, 0.1),
+        )
+        .unwrap();
+        for (pose, degree) in [(Pose::identity(), 3), (turned, 3), (turned, 1), (Pose::identity(), 0)] {
+            let settings = RenderSettings { sh_degree_limit: degree, ..Default::default() };
+            let view = View::<f32>::new(&camera, &pose);
+            let fast = project(&g, &camera, &pose, &settings);
+            let mut visible = 0;
+            for (i, s) in fast.iter().enumerate() {
+                let plain = splat_projected(&g, i, &view, &camera, &settings);
+                assert_eq!(splat_bits(s), splat_bits(&plain), "Gaussian {i}, degree {degree}");
+                visible += usize::from(s.is_visible());
+            }
+            assert!(visible > 1000 && visible < g.len() / 2, "the test needs both kinds: {visible} visible");
+        }
     }
 
     #[test]
@@ -696,12 +768,7 @@ mod tests {
             let fast = project_prepared(&g, &prepared, &camera, &pose, &settings);
             assert!(plain.iter().filter(|s| s.is_visible()).count() > 1000, "the test needs visible splats");
             for (i, (a, b)) in plain.iter().zip(&fast).enumerate() {
-                // Compared as bits: equal floats are not enough for "the same render".
-                let bits = |s: &Splat| {
-                    let f = [s.mean2d[0], s.mean2d[1], s.conic[0], s.conic[1], s.conic[2], s.depth, s.opacity];
-                    (f.map(f32::to_bits), s.color.map(f32::to_bits), s.tiles, s.extent.map(f32::to_bits))
-                };
-                assert_eq!(bits(a), bits(b), "Gaussian {i}");
+                assert_eq!(splat_bits(a), splat_bits(b), "Gaussian {i}");
             }
         }
     }

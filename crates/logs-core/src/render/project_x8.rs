@@ -1,0 +1,186 @@
+//! The view-dependent part of the projection for eight Gaussians at a time: the camera-space mean, the
+//! screen covariance and its conic, the screen mean and the SH colour of [`super::project::view_terms`],
+//! then [`super::project::splat_of`] per lane.
+//!
+//! Contract: the same splats bit for bit as the scalar path. Every lane does the scalar path's operations in
+//! its order, nalgebra's included: a product `A·B` of small matrices sums `A[i][k]·B[k][j]` over `k` from 0
+//! up, the products with the pinhole Jacobian's zero entries too, and a norm is `√((x² + y²) + z²)`. There is
+//! no fused multiply-add and no reordering, so the eight lanes are eight scalar projections.
+
+use nalgebra::Matrix2;
+use wide::f32x8;
+
+use super::project::{splat_of, RenderSettings, Splat, View, COV2D_DILATION};
+use crate::camera::Camera;
+use crate::gaussians::{num_sh_coeffs, Gaussians};
+use crate::sh;
+
+/// Eight Gaussians' view-independent inputs to [`splats_x8`]: their indices, the upper triangle
+/// `(00, 01, 02, 11, 12, 22)` of each world covariance, each opacity and its box level. Lanes past the last
+/// Gaussian of a group repeat a real one; their splats are not written.
+pub(super) struct Lanes {
+    pub index: [usize; 8],
+    pub cov3d: [f32x8; 6],
+    pub opacity: [f32; 8],
+    pub level: [f32; 8],
+}
+
+#[inline(always)]
+fn lanes(f: impl Fn(usize) -> f32) -> f32x8 {
+    f32x8::from(std::array::from_fn::<f32, 8, _>(f))
+}
+
+/// The splats of the first `n` Gaussians of `lanes` (which passed the near/far and opacity culls), each
+/// handed to `write(lane, splat)`: those of the scalar projection, bit for bit.
+#[inline]
+pub(super) fn splats_x8(
+    gaussians: &Gaussians,
+    lanes_in: &Lanes,
+    n: usize,
+    view: &View<f32>,
+    camera: &Camera,
+    settings: &RenderSettings,
+    mut write: impl FnMut(usize, Splat),
+) {
+    let s = f32x8::splat;
+    let index = &lanes_in.index;
+    let m: [f32x8; 3] = std::array::from_fn(|k| lanes(|l| gaussians.means[index[l]][k]));
+    // `camera_space_mean`: `W·μ + t`.
+    let r = &view.rotation;
+    let p: [f32x8; 3] = std::array::from_fn(|row| {
+        s(r[(row, 0)]) * m[0] + s(r[(row, 1)]) * m[1] + s(r[(row, 2)]) * m[2] + s(view.translation[row])
+    });
+    let z = p[2];
+    // `view_terms`' clamp: below the lower limit, the lower limit; else above the upper one, the upper one.
+    let clamp = |t: f32x8, lim: (f32, f32)| {
+        let t1 = t.simd_gt(s(lim.1)).select(s(lim.1), t);
+        t.simd_lt(s(-lim.0)).select(s(-lim.0), t1)
+    };
+    let tx = clamp(p[0] / z, view.lim_x);
+    let ty = clamp(p[1] / z, view.lim_y);
+    let zero = f32x8::ZERO;
+    let jac = [[s(view.fx) / z, zero, s(-view.fx) * tx / z], [zero, s(view.fy) / z, s(-view.fy) * ty / z]];
+    let cov3d = &lanes_in.cov3d;
+    let c = |i: usize, j: usize| {
+        const UPPER: [[usize; 3]; 3] = [[0, 1, 2], [1, 3, 4], [2, 4, 5]];
+        cov3d[UPPER[i][j]]
+    };
+    // `Σ_cam = (W·Σ)·Wᵀ`.
+    let wc: [[f32x8; 3]; 3] = std::array::from_fn(|i| {
+        std::array::from_fn(|j| s(r[(i, 0)]) * c(0, j) + s(r[(i, 1)]) * c(1, j) + s(r[(i, 2)]) * c(2, j))
+    });
+    let cov_cam: [[f32x8; 3]; 3] = std::array::from_fn(|i| {
+        std::array::from_fn(|j| wc[i][0] * s(r[(j, 0)]) + wc[i][1] * s(r[(j, 1)]) + wc[i][2] * s(r[(j, 2)]))
+    });
+    // `Σ' = (J·Σ_cam)·Jᵀ + 0.3·I`.
+    let jc: [[f32x8; 3]; 2] = std::array::from_fn(|i| {
+        std::array::from_fn(|j| jac[i][0] * cov_cam[0][j] + jac[i][1] * cov_cam[1][j] + jac[i][2] * cov_cam[2][j])
+    });
+    let cov2d: [[f32x8; 2]; 2] = std::array::from_fn(|i| {
+        std::array::from_fn(|k| jc[i][0] * jac[k][0] + jc[i][1] * jac[k][1] + jc[i][2] * jac[k][2])
+    });
+    let dilation = s(COV2D_DILATION as f32);
+    let (c00, c01, c10, c11) = (cov2d[0][0] + dilation, cov2d[0][1], cov2d[1][0], cov2d[1][1] + dilation);
+    let det = c00 * c11 - c01 * c10;
+    // `det <= 0 || !det.is_finite()` culls: NaN compares false.
+    let projects = (det.simd_gt(zero) & det.simd_lt(s(f32::INFINITY))).to_bitmask();
+    let conic = [c11 / det, -c01 / det, c00 / det];
+    let mean2d = [s(view.fx) * p[0] / z + s(view.cx), s(view.fy) * p[1] / z + s(view.cy)];
+
+    // The SH colour along the unit direction from the camera centre.
+    let offset: [f32x8; 3] = std::array::from_fn(|k| m[k] - s(view.center[k]));
+    let dir_len = (offset[0] * offset[0] + offset[1] * offset[1] + offset[2] * offset[2]).sqrt();
+    let away = dir_len.simd_gt(zero);
+    let dir = [
+        away.select(offset[0] / dir_len, zero),
+        away.select(offset[1] / dir_len, zero),
+        away.select(offset[2] / dir_len, f32x8::ONE),
+    ];
+    let degree = settings.sh_degree(gaussians.sh_degree);
+    let basis = basis_x8(degree, dir);
+    let num_coeffs = num_sh_coeffs(degree);
+
+    let arrays = |v: [f32x8; 2]| v.map(|x| x.to_array());
+    let (mean2d, [c00, c01, c10, c11], conic, z) =
+        (arrays(mean2d), [c00, c01, c10, c11].map(|x| x.to_array()), conic.map(|x| x.to_array()), z.to_array());
+    let basis = basis.map(|b| b.to_array());
+    for l in 0..n {
+        if projects >> l & 1 == 0 {
+            write(l, Splat::default());
+            continue;
+        }
+        // `view_terms`' accumulation, per lane: the coefficients are contiguous per Gaussian.
+        let coeffs = gaussians.sh_of(index[l]);
+        let mut color = [0.5f32; 3];
+        for (k, b) in basis.iter().enumerate().take(num_coeffs) {
+            for (ch, out) in color.iter_mut().enumerate() {
+                *out += b[l] * coeffs[3 * k + ch];
+            }
+        }
+        let cov2d = Matrix2::new(c00[l], c01[l], c10[l], c11[l]);
+        let conic = Matrix2::new(conic[0][l], conic[1][l], conic[1][l], conic[2][l]);
+        let (opacity, level) = (lanes_in.opacity[l], lanes_in.level[l]);
+        let splat = splat_of([mean2d[0][l], mean2d[1][l]], &cov2d, &conic, z[l], opacity, level, color, camera);
+        write(l, splat);
+    }
+}
+
+/// [`super::project::local_covariance`]'s `Σ = R S Sᵀ Rᵀ` (upper triangle) of the Gaussians `index`, its
+/// exponentials per lane (they are libm's).
+#[inline]
+pub(super) fn local_covariance_x8(gaussians: &Gaussians, index: &[usize; 8]) -> [f32x8; 6] {
+    let q: [f32x8; 4] = std::array::from_fn(|k| lanes(|l| gaussians.quats[index[l]][k]));
+    let norm = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
+    let [w, x, y, z] = q.map(|v| v / norm);
+    let (one, two) = (f32x8::ONE, f32x8::splat(2.0));
+    // `quat_to_rotation`.
+    let rot = [
+        [one - two * (y * y + z * z), two * (x * y - w * z), two * (x * z + w * y)],
+        [two * (x * y + w * z), one - two * (x * x + z * z), two * (y * z - w * x)],
+        [two * (x * z - w * y), two * (y * z + w * x), one - two * (x * x + y * y)],
+    ];
+    let scales: [f32x8; 3] = std::array::from_fn(|k| lanes(|l| gaussians.log_scales[index[l]][k].exp()));
+    // `R·diag(s)` as a matrix product, its zero entries included, then `(R S)(R S)ᵀ`.
+    let zero = f32x8::ZERO;
+    let diag = |k: usize, j: usize| if k == j { scales[j] } else { zero };
+    let rs: [[f32x8; 3]; 3] = std::array::from_fn(|i| {
+        std::array::from_fn(|j| rot[i][0] * diag(0, j) + rot[i][1] * diag(1, j) + rot[i][2] * diag(2, j))
+    });
+    let cov = |i: usize, j: usize| rs[i][0] * rs[j][0] + rs[i][1] * rs[j][1] + rs[i][2] * rs[j][2];
+    [cov(0, 0), cov(0, 1), cov(0, 2), cov(1, 1), cov(1, 2), cov(2, 2)]
+}
+
+/// [`sh::basis`] of eight directions: the same expressions, constant by constant.
+#[inline(always)]
+fn basis_x8(degree: usize, d: [f32x8; 3]) -> [f32x8; 16] {
+    let k = |x: f64| f32x8::splat(x as f32);
+    let [x, y, z] = d;
+    let mut out = [f32x8::ZERO; 16];
+    out[0] = k(sh::C0);
+    if degree == 0 {
+        return out;
+    }
+    out[1] = -k(sh::C1) * y;
+    out[2] = k(sh::C1) * z;
+    out[3] = -k(sh::C1) * x;
+    if degree == 1 {
+        return out;
+    }
+    let (xx, yy, zz) = (x * x, y * y, z * z);
+    out[4] = k(sh::C2[0]) * x * y;
+    out[5] = k(sh::C2[1]) * y * z;
+    out[6] = k(sh::C2[2]) * (k(2.0) * zz - xx - yy);
+    out[7] = k(sh::C2[3]) * x * z;
+    out[8] = k(sh::C2[4]) * (xx - yy);
+    if degree == 2 {
+        return out;
+    }
+    out[9] = k(sh::C3[0]) * y * (k(3.0) * xx - yy);
+    out[10] = k(sh::C3[1]) * x * y * z;
+    out[11] = k(sh::C3[2]) * y * (k(4.0) * zz - xx - yy);
+    out[12] = k(sh::C3[3]) * z * (k(2.0) * zz - k(3.0) * xx - k(3.0) * yy);
+    out[13] = k(sh::C3[4]) * x * (k(4.0) * zz - xx - yy);
+    out[14] = k(sh::C3[5]) * z * (xx - yy);
+    out[15] = k(sh::C3[6]) * x * (xx - k(3.0) * yy);
+    out
+}
