@@ -11,9 +11,11 @@
 //! centres — the "exact ellipse–tile overlap" of gsplat / StopThePop rather than the bounding box), so
 //! dropping them changes no pixel.
 //!
-//! Done as a radix sort of the visible splats by depth (stable, so ties keep index order), then per tile row
-//! (in parallel) the splats whose bounding box reaches it, in depth order, tested against each tile of the
-//! row and counting-sorted into the tiles.
+//! Done as a radix sort of the visible splats by depth (stable, so ties keep index order); then, in parallel
+//! over chunks of that order, each splat tested against the tiles of its bounding box, its hits appended to
+//! the chunk's list for their tile row; then, in parallel over tile rows, the chunks' lists in chunk order
+//! counting-sorted into the tiles. Every pass reads its input in order (a test compares the result with the
+//! contract read plainly).
 
 use rayon::prelude::*;
 use wide::f32x8;
@@ -188,93 +190,153 @@ pub(crate) fn segment_bounds(camera: &Camera) -> Vec<[[f32; 2]; 2]> {
         .collect()
 }
 
+/// Splats in depth order per task of the first binning pass.
+const BIN_CHUNK: usize = 4096;
+
 pub fn bin(splats: &[Splat], camera: &Camera) -> TileBins {
     let tiles_x = camera.width.div_ceil(TILE);
-    let tiles_y = camera.height.div_ceil(TILE);
-    let num_tiles = (tiles_x * tiles_y) as usize;
+    let tiles_y = camera.height.div_ceil(TILE) as usize;
     let order = depth_order(splats);
     let bounds = segment_bounds(camera);
-    // What the loops below read of each splat, gathered once in depth order: reading `splats` (64 bytes each)
-    // in depth order is a cache miss per access, which made those serial loops most of the binning time.
-    // Copied first in a loop that does nothing else, whose independent loads the CPU overlaps; the footprints'
-    // f64 arithmetic between them kept one miss at a time in flight.
-    let (footprints, boxes): (Vec<Footprint>, Vec<[u32; 4]>) = order
-        .par_chunks(4096)
-        .flat_map_iter(|chunk| {
+
+    // Pass 1, over the splats in depth order, a chunk per task: each splat against the tiles of its bounding
+    // box, its hits `(tile column, splat, mask)` appended to the chunk's list for the tile row. The splats are
+    // read in depth order, a cache miss each: they are copied first in a loop that does nothing else, whose
+    // independent loads the CPU overlaps (the footprints' f64 arithmetic between them kept one miss at a time
+    // in flight). Every later read streams.
+    let chunk_hits: Vec<Vec<Vec<(u32, u32, u32)>>> = order
+        .par_chunks(BIN_CHUNK)
+        .map(|chunk| {
             let gathered: Vec<Splat> = chunk.iter().map(|&i| splats[i as usize]).collect();
-            gathered.into_iter().map(|s| (Footprint::new(&s), s.tiles))
-        })
-        .unzip();
-
-    // Positions in `order` of the splats whose bounding box reaches each tile row (CSR, depth order).
-    let mut row_start = vec![0u32; tiles_y as usize + 1];
-    for &[_, y0, _, y1] in &boxes {
-        for ty in y0..y1 {
-            row_start[ty as usize + 1] += 1;
-        }
-    }
-    for ty in 0..tiles_y as usize {
-        row_start[ty + 1] += row_start[ty];
-    }
-    let mut row_items = vec![0u32; row_start[tiles_y as usize] as usize];
-    let mut cursor = row_start.clone();
-    for (p, &[_, y0, _, y1]) in boxes.iter().enumerate() {
-        for ty in y0..y1 {
-            row_items[cursor[ty as usize] as usize] = p as u32;
-            cursor[ty as usize] += 1;
-        }
-    }
-
-    // Per tile row: test each splat against the tiles of its bounding box, then counting-sort by column
-    // (stable: depth order within each tile).
-    struct RowBins {
-        counts: Vec<u32>,
-        ids: Vec<u32>,
-        masks: Vec<u32>,
-    }
-    let rows: Vec<RowBins> = (0..tiles_y)
-        .into_par_iter()
-        .map(|ty| {
-            let items = &row_items[row_start[ty as usize] as usize..row_start[ty as usize + 1] as usize];
-            let rows_in = (camera.height - ty * TILE).min(TILE);
-            let mut hits: Vec<(u32, u32, u32)> = Vec::with_capacity(2 * items.len());
-            let mut counts = vec![0u32; tiles_x as usize + 1];
-            for &p in items {
-                let id = order[p as usize];
-                let [x0, _, x1, _] = boxes[p as usize];
-                let spans = footprints[p as usize].row_spans(ty, rows_in);
-                for tx in x0..x1 {
-                    let mask = spans.tile_mask(&bounds[tx as usize]);
-                    if mask != 0 {
-                        hits.push((tx, id, mask));
-                        counts[tx as usize + 1] += 1;
+            // Room for every tile of the boxes, so that the lists never grow by copying.
+            let mut room = vec![0usize; tiles_y];
+            for s in &gathered {
+                let [x0, y0, x1, y1] = s.tiles;
+                for r in &mut room[y0 as usize..y1 as usize] {
+                    *r += (x1 - x0) as usize;
+                }
+            }
+            let mut rows: Vec<Vec<(u32, u32, u32)>> = room.into_iter().map(Vec::with_capacity).collect();
+            for (s, &id) in gathered.iter().zip(chunk) {
+                let footprint = Footprint::new(s);
+                let [x0, y0, x1, y1] = s.tiles;
+                for ty in y0..y1 {
+                    let rows_in = (camera.height - ty * TILE).min(TILE);
+                    let spans = footprint.row_spans(ty, rows_in);
+                    for tx in x0..x1 {
+                        let mask = spans.tile_mask(&bounds[tx as usize]);
+                        if mask != 0 {
+                            rows[ty as usize].push((tx, id, mask));
+                        }
                     }
                 }
+            }
+            rows
+        })
+        .collect();
+
+    // Pass 2, per tile row: its hits from every chunk in chunk order (so in depth order), counting-sorted by
+    // column (stable: depth order within each tile), straight into the row's part of the output.
+    let row_len: Vec<usize> = (0..tiles_y).map(|ty| chunk_hits.iter().map(|c| c[ty].len()).sum()).collect();
+    let total: usize = row_len.iter().sum();
+    let (mut ids, mut masks) = (vec![0u32; total], vec![0u32; total]);
+    let mut parts = Vec::with_capacity(tiles_y);
+    let (mut ids_rest, mut masks_rest) = (&mut ids[..], &mut masks[..]);
+    for &len in &row_len {
+        let (row_ids, rest) = std::mem::take(&mut ids_rest).split_at_mut(len);
+        let (row_masks, rest_masks) = std::mem::take(&mut masks_rest).split_at_mut(len);
+        (ids_rest, masks_rest) = (rest, rest_masks);
+        parts.push((row_ids, row_masks));
+    }
+    let row_counts: Vec<Vec<u32>> = parts
+        .into_par_iter()
+        .enumerate()
+        .map(|(ty, (row_ids, row_masks))| {
+            let hits = || chunk_hits.iter().flat_map(|c| c[ty].iter());
+            let mut counts = vec![0u32; tiles_x as usize + 1];
+            for &(tx, _, _) in hits() {
+                counts[tx as usize + 1] += 1;
             }
             for tx in 0..tiles_x as usize {
                 counts[tx + 1] += counts[tx];
             }
             let mut cursor = counts.clone();
-            let (mut ids, mut masks) = (vec![0u32; hits.len()], vec![0u32; hits.len()]);
-            for &(tx, id, mask) in &hits {
+            for &(tx, id, mask) in hits() {
                 let slot = &mut cursor[tx as usize];
-                ids[*slot as usize] = id;
-                masks[*slot as usize] = mask;
+                row_ids[*slot as usize] = id;
+                row_masks[*slot as usize] = mask;
                 *slot += 1;
             }
-            RowBins { counts, ids, masks }
+            counts
         })
         .collect();
 
-    let mut offsets = Vec::with_capacity(num_tiles + 1);
-    let total: usize = rows.iter().map(|r| r.ids.len()).sum();
-    let (mut ids, mut masks) = (Vec::with_capacity(total), Vec::with_capacity(total));
-    for row in &rows {
-        let base = ids.len() as u32;
-        offsets.extend(row.counts[..tiles_x as usize].iter().map(|&c| base + c));
-        ids.extend_from_slice(&row.ids);
-        masks.extend_from_slice(&row.masks);
+    let mut offsets = Vec::with_capacity(tiles_x as usize * tiles_y + 1);
+    let mut base = 0;
+    for (counts, len) in row_counts.iter().zip(&row_len) {
+        offsets.extend(counts[..tiles_x as usize].iter().map(|&c| base + c));
+        base += *len as u32;
     }
-    offsets.push(ids.len() as u32);
-    TileBins { tiles_x, tiles_y, offsets, ids, masks }
+    offsets.push(total as u32);
+    TileBins { tiles_x, tiles_y: tiles_y as u32, offsets, ids, masks }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::render::project::{project, RenderSettings};
+    use crate::se3::Pose;
+    use crate::synthetic::{random_scene, SceneSpec};
+
+    /// The contract read plainly: every tile, every visible splat whose box reaches it in `(depth, index)`
+    /// order, with its mask there when that is not empty.
+    fn bin_plain(splats: &[Splat], camera: &Camera) -> TileBins {
+        let (tiles_x, tiles_y) = (camera.width.div_ceil(TILE), camera.height.div_ceil(TILE));
+        let mut order: Vec<u32> = (0..splats.len() as u32).filter(|&i| splats[i as usize].is_visible()).collect();
+        order.sort_by(|&a, &b| splats[a as usize].depth.total_cmp(&splats[b as usize].depth).then(a.cmp(&b)));
+        let bounds = segment_bounds(camera);
+        let mut bins = TileBins { tiles_x, tiles_y, offsets: vec![0], ..Default::default() };
+        for ty in 0..tiles_y {
+            for tx in 0..tiles_x {
+                for &i in &order {
+                    let s = &splats[i as usize];
+                    let [x0, y0, x1, y1] = s.tiles;
+                    if !(x0..x1).contains(&tx) || !(y0..y1).contains(&ty) {
+                        continue;
+                    }
+                    let rows_in = (camera.height - ty * TILE).min(TILE);
+                    let mask = Footprint::new(s).row_spans(ty, rows_in).tile_mask(&bounds[tx as usize]);
+                    if mask != 0 {
+                        bins.ids.push(i);
+                        bins.masks.push(mask);
+                    }
+                }
+                bins.offsets.push(bins.ids.len() as u32);
+            }
+        }
+        bins
+    }
+
+    #[test]
+    fn binning_gives_the_plain_tile_lists_and_masks() {
+        // An image of partial tiles; splats from pixel-sized to larger than the image, many sharing a depth
+        // (ties keep index order) and more than one pass-1 chunk of them.
+        let camera = Camera::new(150.0, 150.0, 70.0, 50.0, 150, 100).unwrap();
+        let spec = SceneSpec {
+            count: 3 * BIN_CHUNK,
+            sh_degree: 0,
+            depth: (0.5, 6.0),
+            log_scale: (-6.0, -0.5),
+            raw_opacity: (-5.0, 4.0),
+            sh_rest: 0.0,
+        };
+        let g = random_scene(3, &spec, &camera, &Pose::identity());
+        let mut splats = project(&g, &camera, &Pose::identity(), &RenderSettings::default());
+        for s in splats.iter_mut().step_by(7) {
+            s.depth = 2.0;
+        }
+        let fast = bin(&splats, &camera);
+        assert!(fast.ids.len() > 5 * splats.len(), "the test needs splats over many tiles: {}", fast.ids.len());
+        assert_eq!(fast, bin_plain(&splats, &camera));
+    }
 }
