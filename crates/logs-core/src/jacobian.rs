@@ -52,7 +52,8 @@ use wide::f32x8;
 
 use crate::fastmath::mul_add_x8 as fma;
 use crate::gaussians::Gaussians;
-use crate::render::project::{view_intermediates, Prepared, Splat, View, ALPHA_MAX, TILE};
+use crate::render::project::{cov3d_x8, view_intermediates, Prepared, Splat, View, ALPHA_MAX, TILE};
+use crate::render::project_x8::{colors_x8, view_terms_x8};
 use crate::render::rasterize::{alpha_terms_x8n, power_x8, splat_rows, take_batch, TILE_PIXELS, TILE_VECS};
 use crate::render::RenderState;
 use crate::sh;
@@ -132,14 +133,29 @@ fn gaussian_tangents(
         out.conic[2][m] = d_conic[(1, 1)];
     }
 
-    // Colour: only the translation moves the camera centre (dc = −Wᵀρ, so d(μ − c) = Wᵀρ).
+    out.color = color_tangents(gaussians, i, it.dir, it.dir_len, it.color_unclamped, view);
+    out
+}
+
+/// `∂(r, g, b)/∂δ` of Gaussian `i`'s clamped colour, seen along unit direction `dir` at distance `dir_len`
+/// with unclamped colour `color_unclamped`.
+fn color_tangents(
+    gaussians: &Gaussians,
+    i: usize,
+    dir: [f32; 3],
+    dir_len: f32,
+    color_unclamped: [f32; 3],
+    view: &View<f32>,
+) -> [[f32; 6]; 3] {
+    let mut out = [[0.0; 6]; 3];
+    // Only the translation moves the camera centre (dc = −Wᵀρ, so d(μ − c) = Wᵀρ).
     if gaussians.sh_degree > 0 {
         let coeffs = gaussians.sh_of(i);
         let mut dbasis = [[0.0f32; 3]; 16];
-        sh::basis_grad(gaussians.sh_degree, it.dir, &mut dbasis);
-        let d = Vector3::from(it.dir);
+        sh::basis_grad(gaussians.sh_degree, dir, &mut dbasis);
+        let d = Vector3::from(dir);
         for ch in 0..3 {
-            if it.color_unclamped[ch] <= 0.0 {
+            if color_unclamped[ch] <= 0.0 {
                 continue;
             }
             // ∂colour/∂dir, then through the normalisation: ∂colour/∂offset = (I − d dᵀ)·v / ‖offset‖.
@@ -147,15 +163,91 @@ fn gaussian_tangents(
             for (k, db) in dbasis.iter().enumerate().take(gaussians.num_sh_coeffs()).skip(1) {
                 v += Vector3::from(*db) * coeffs[3 * k + ch];
             }
-            let v_offset = (v - d * d.dot(&v)) / it.dir_len;
+            let v_offset = (v - d * d.dot(&v)) / dir_len;
             // ∂offset/∂ρ_m = Wᵀ e_m = row m of W.
             for m in 0..3 {
                 let row = view.rotation.row(m).transpose();
-                out.color[ch][m] = v_offset.dot(&row);
+                out[ch][m] = v_offset.dot(&row);
             }
         }
     }
     out
+}
+
+/// [`gaussian_tangents`] of the visible splats `index[..n]` into `out[..n]`, eight at a time: the same
+/// operations lane for lane (nalgebra's order in every product, the unit vectors' zeros multiplied too), so
+/// the same tangents bit for bit; the colour's part per lane.
+fn gaussian_tangents_x8(
+    gaussians: &Gaussians,
+    prepared: Option<&Prepared>,
+    index: &[usize; 8],
+    n: usize,
+    view: &View<f32>,
+    state: &RenderState,
+    out: &mut [SplatTangents],
+) {
+    let v = view_terms_x8(gaussians, index, &cov3d_x8(gaussians, prepared, index), view);
+    let s = f32x8::splat;
+    let (zero, one) = (f32x8::ZERO, f32x8::ONE);
+    let (fx, fy) = (s(view.fx), s(view.fy));
+    let [x, y, z] = v.p_cam;
+    let z2 = z * z;
+    let [tx, ty] = v.tan_clamped;
+    let (sigma, jac, conic) = (&v.cov_cam, &v.jac, &v.conic);
+    let cross = |a: [f32x8; 3], b: [f32x8; 3]| {
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    };
+    // Σ Jᵀ, and `A·(Σ Jᵀ)` of a 2×3 `A`.
+    let sigma_jt: [[f32x8; 2]; 3] = std::array::from_fn(|i| {
+        std::array::from_fn(|k| sigma[i][0] * jac[k][0] + sigma[i][1] * jac[k][1] + sigma[i][2] * jac[k][2])
+    });
+    let times_sigma_jt = |a: &[[f32x8; 3]; 2]| -> [[f32x8; 2]; 2] {
+        std::array::from_fn(|i| {
+            std::array::from_fn(|k| a[i][0] * sigma_jt[0][k] + a[i][1] * sigma_jt[1][k] + a[i][2] * sigma_jt[2][k])
+        })
+    };
+    let (mut mean2d, mut d_conic, mut depth) = ([[zero; 6]; 2], [[zero; 6]; 3], [zero; 6]);
+    for m in 0..6 {
+        let e: [f32x8; 3] = std::array::from_fn(|r| if r == m % 3 { one } else { zero });
+        let dp = if m < 3 { e } else { cross(e, v.p_cam) };
+        mean2d[0][m] = fx * dp[0] / z - fx * x * dp[2] / z2;
+        mean2d[1][m] = fy * dp[1] / z - fy * y * dp[2] / z2;
+        depth[m] = dp[2];
+        let dtx = v.tan_inside[0].select(dp[0] / z - x * dp[2] / z2, zero);
+        let dty = v.tan_inside[1].select(dp[1] / z - y * dp[2] / z2, zero);
+        let d_jac = [
+            [s(-view.fx) * dp[2] / z2, zero, s(-view.fx) * (dtx / z - tx * dp[2] / z2)],
+            [zero, s(-view.fy) * dp[2] / z2, s(-view.fy) * (dty / z - ty * dp[2] / z2)],
+        ];
+        let mut half = times_sigma_jt(&d_jac);
+        if m >= 3 {
+            let more = times_sigma_jt(&[cross(jac[0], e), cross(jac[1], e)]);
+            for (row, more_row) in half.iter_mut().zip(&more) {
+                for (h, &extra) in row.iter_mut().zip(more_row) {
+                    *h += extra;
+                }
+            }
+        }
+        let d_cov2d: [[f32x8; 2]; 2] = std::array::from_fn(|i| std::array::from_fn(|k| half[i][k] + half[k][i]));
+        let cd: [[f32x8; 2]; 2] =
+            std::array::from_fn(|i| std::array::from_fn(|k| conic[i][0] * d_cov2d[0][k] + conic[i][1] * d_cov2d[1][k]));
+        let cdc = |i: usize, k: usize| cd[i][0] * conic[0][k] + cd[i][1] * conic[1][k];
+        d_conic[0][m] = -cdc(0, 0);
+        d_conic[1][m] = -cdc(0, 1);
+        d_conic[2][m] = -cdc(1, 1);
+    }
+    let colors = colors_x8(gaussians, index, n, v.dir, &state.settings);
+    let (dir, dir_len) = (v.dir.map(|d| d.to_array()), v.dir_len.to_array());
+    let lane = |a: &[f32x8; 6], l: usize| a.map(|x| x.to_array()[l]);
+    for (l, t) in out.iter_mut().enumerate().take(n) {
+        debug_assert!(v.projects >> l & 1 == 1, "a visible splat projects");
+        *t = SplatTangents {
+            mean2d: [lane(&mean2d[0], l), lane(&mean2d[1], l)],
+            conic: [lane(&d_conic[0], l), lane(&d_conic[1], l), lane(&d_conic[2], l)],
+            depth: lane(&depth, l),
+            color: color_tangents(gaussians, index[l], [dir[0][l], dir[1][l], dir[2][l]], dir_len[l], colors[l], view),
+        };
+    }
 }
 
 /// Per-splat pose tangents, `[N]` index-aligned with the Gaussians (zeros for culled splats).
@@ -191,11 +283,14 @@ impl PackedTangents {
             slots[i as usize] = k as u32;
         }
         let view = View::<f32>::new(&state.camera, &state.cam_from_world);
-        let tangents = ids
-            .par_iter()
-            .with_min_len(256)
-            .map(|&i| gaussian_tangents(gaussians, prepared, i as usize, &view, state))
-            .collect();
+        let mut tangents = vec![SplatTangents::default(); ids.len()];
+        tangents.par_chunks_mut(256).zip(ids.par_chunks(256)).for_each(|(out, ids)| {
+            for (out, group) in out.chunks_mut(8).zip(ids.chunks(8)) {
+                // Lanes past the group's end repeat its last splat; their tangents are not written.
+                let index: [usize; 8] = std::array::from_fn(|l| group[l.min(group.len() - 1)] as usize);
+                gaussian_tangents_x8(gaussians, prepared, &index, group.len(), &view, state, out);
+            }
+        });
         Self { slots, tangents }
     }
 
@@ -618,4 +713,66 @@ pub fn pose_jacobians(gaussians: &Gaussians, state: &RenderState) -> Result<Pose
         }
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::render::{project::Prepared, render, RenderSettings};
+    use crate::se3::Pose;
+    use crate::synthetic::{random_scene, SceneSpec};
+    use crate::Camera;
+
+    #[test]
+    fn the_eight_lane_tangents_are_the_scalar_ones_bit_for_bit() {
+        // Gaussians over a view three times wider than the camera's, so that many project with their x/z or
+        // y/z clamped; SH degree 3 with large coefficients, so that some colour channels clamp at 0.
+        let camera = Camera::new(200.0, 180.0, 80.0, 60.0, 160, 120).unwrap();
+        let wide = Camera::new(200.0 / 3.0, 180.0 / 3.0, 80.0, 60.0, 160, 120).unwrap();
+        let spec = SceneSpec {
+            count: 4000,
+            sh_degree: 3,
+            depth: (0.2, 8.0),
+            log_scale: (-4.0, 0.0),
+            raw_opacity: (-3.0, 4.0),
+            sh_rest: 1.0,
+        };
+        let g = random_scene(11, &spec, &wide, &Pose::identity());
+        let prepared = Prepared::new(&g);
+        let pose = Pose::new(
+            nalgebra::Rotation3::from_euler_angles(0.05, -0.1, 0.02).into_inner(),
+            nalgebra::Vector3::new(0.05, -0.02, 0.1),
+        )
+        .unwrap();
+        let settings = RenderSettings { sh_degree_limit: 2, ..Default::default() };
+        let (_, state) = render(&g, &camera, &pose, &settings);
+        let view = View::<f32>::new(&camera, &pose);
+        let visible: Vec<usize> = (0..g.len()).filter(|&i| state.splats[i].is_visible()).collect();
+        assert!(visible.len() > 1000, "the test needs visible splats: {}", visible.len());
+        let (mut clamped, mut dark) = (0, 0);
+        for &i in &visible {
+            let (_, it) = view_intermediates(&g, None, i, &view, &settings).unwrap();
+            clamped += usize::from(it.tan_inside != [true; 2]);
+            dark += usize::from(it.color_unclamped.iter().any(|&c| c <= 0.0));
+        }
+        assert!(clamped > 50 && dark > 50, "the test needs both clamps: {clamped} tangents, {dark} colours");
+        let bits = |t: &SplatTangents| {
+            let mut all: Vec<f32> = vec![];
+            all.extend(t.mean2d.iter().flatten().chain(t.conic.iter().flatten()).copied());
+            all.extend(t.depth.iter().chain(t.color.iter().flatten()).copied());
+            all.into_iter().map(|v| v.to_bits()).collect::<Vec<u32>>()
+        };
+        for prepared in [None, Some(&prepared)] {
+            // Groups of 8 and a short last one.
+            for group in visible[..visible.len() / 8 * 8 + 3].chunks(8) {
+                let index: [usize; 8] = std::array::from_fn(|l| group[l.min(group.len() - 1)]);
+                let mut fast = [SplatTangents::default(); 8];
+                gaussian_tangents_x8(&g, prepared, &index, group.len(), &view, &state, &mut fast);
+                for (l, &i) in group.iter().enumerate() {
+                    let plain = gaussian_tangents(&g, prepared, i, &view, &state);
+                    assert_eq!(bits(&fast[l]), bits(&plain), "Gaussian {i}");
+                }
+            }
+        }
+    }
 }

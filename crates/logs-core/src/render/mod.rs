@@ -5,7 +5,7 @@
 //! [`reference`] is the plain per-pixel twin the fast path is tested against.
 
 pub mod project;
-mod project_x8;
+pub(crate) mod project_x8;
 pub mod rasterize;
 pub mod reference;
 pub mod tiles;

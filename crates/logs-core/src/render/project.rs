@@ -578,7 +578,7 @@ pub fn project(gaussians: &Gaussians, camera: &Camera, cam_from_world: &Pose, se
         let (opacity, level) = (lanes(opacity), lanes(level));
         surely_outside_x8(gaussians, i0, opacity, f32x8::from(var_max), level, &view, camera, settings)
     };
-    project_chunks(gaussians, early, |index| local_covariance_x8(gaussians, index), &view, camera, settings)
+    project_chunks(gaussians, early, |index| cov3d_x8(gaussians, None, index), &view, camera, settings)
 }
 
 /// [`project`] with the view-independent part from `prepared` (made by [`Prepared::new`] for these Gaussians):
@@ -599,11 +599,19 @@ pub fn project_prepared(
         let (opacity, var_max, level) = (lanes(&prepared.opacity), lanes(&prepared.var_max), lanes(&prepared.level));
         surely_outside_x8(gaussians, i0, opacity, var_max, level, &view, camera, settings)
     };
-    let cov3d = |index: &[usize; 8]| {
-        let c: [[f32; 6]; 8] = std::array::from_fn(|l| prepared.cov3d[index[l]]);
-        std::array::from_fn(|k| f32x8::from(std::array::from_fn::<f32, 8, _>(|l| c[l][k])))
-    };
-    project_chunks(gaussians, early, cov3d, &view, camera, settings)
+    project_chunks(gaussians, early, |index| cov3d_x8(gaussians, Some(prepared), index), &view, camera, settings)
+}
+
+/// The world covariances (upper triangles) of Gaussians `index`, from `prepared` when given: those of
+/// `local_covariance` either way.
+pub(crate) fn cov3d_x8(gaussians: &Gaussians, prepared: Option<&Prepared>, index: &[usize; 8]) -> [f32x8; 6] {
+    match prepared {
+        Some(prepared) => {
+            let c: [[f32; 6]; 8] = std::array::from_fn(|l| prepared.cov3d[index[l]]);
+            std::array::from_fn(|k| f32x8::from(std::array::from_fn::<f32, 8, _>(|l| c[l][k])))
+        }
+        None => local_covariance_x8(gaussians, index),
+    }
 }
 
 /// Gaussians per parallel task of the projection.

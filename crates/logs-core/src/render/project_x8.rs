@@ -30,20 +30,35 @@ fn lanes(f: impl Fn(usize) -> f32) -> f32x8 {
     f32x8::from(std::array::from_fn::<f32, 8, _>(f))
 }
 
-/// The splats of the first `n` Gaussians of `lanes` (which passed the near/far and opacity culls), each
-/// handed to `write(lane, splat)`: those of the scalar projection, bit for bit.
+/// [`super::project::ViewTerms`] and the camera-space mean of eight Gaussians, lane by lane (all 2×2
+/// matrices full, as the scalar path has them).
+pub(crate) struct ViewTermsX8 {
+    pub p_cam: [f32x8; 3],
+    pub tan_clamped: [f32x8; 2],
+    /// All bits set in a lane whose `x/z` (`y/z`) was inside the clamp range.
+    pub tan_inside: [f32x8; 2],
+    pub jac: [[f32x8; 3]; 2],
+    pub cov_cam: [[f32x8; 3]; 3],
+    /// Dilated.
+    pub cov2d: [[f32x8; 2]; 2],
+    pub conic: [[f32x8; 2]; 2],
+    /// Bit `l` set where lane `l` projects (the scalar path's `Some`).
+    pub projects: u32,
+    pub mean2d: [f32x8; 2],
+    pub dir: [f32x8; 3],
+    pub dir_len: f32x8,
+}
+
+/// The view terms of Gaussians `index` with world covariances `cov3d` (upper triangles) — those of the
+/// scalar `view_terms` lane by lane, bit for bit (the SH colour apart: [`colors_x8`]).
 #[inline]
-pub(super) fn splats_x8(
+pub(crate) fn view_terms_x8(
     gaussians: &Gaussians,
-    lanes_in: &Lanes,
-    n: usize,
+    index: &[usize; 8],
+    cov3d: &[f32x8; 6],
     view: &View<f32>,
-    camera: &Camera,
-    settings: &RenderSettings,
-    mut write: impl FnMut(usize, Splat),
-) {
+) -> ViewTermsX8 {
     let s = f32x8::splat;
-    let index = &lanes_in.index;
     let m: [f32x8; 3] = std::array::from_fn(|k| lanes(|l| gaussians.means[index[l]][k]));
     // `camera_space_mean`: `W·μ + t`.
     let r = &view.rotation;
@@ -53,14 +68,13 @@ pub(super) fn splats_x8(
     let z = p[2];
     // `view_terms`' clamp: below the lower limit, the lower limit; else above the upper one, the upper one.
     let clamp = |t: f32x8, lim: (f32, f32)| {
-        let t1 = t.simd_gt(s(lim.1)).select(s(lim.1), t);
-        t.simd_lt(s(-lim.0)).select(s(-lim.0), t1)
+        let (below, above) = (t.simd_lt(s(-lim.0)), t.simd_gt(s(lim.1)));
+        (below.select(s(-lim.0), above.select(s(lim.1), t)), !(below | above))
     };
-    let tx = clamp(p[0] / z, view.lim_x);
-    let ty = clamp(p[1] / z, view.lim_y);
+    let (tx, in_x) = clamp(p[0] / z, view.lim_x);
+    let (ty, in_y) = clamp(p[1] / z, view.lim_y);
     let zero = f32x8::ZERO;
     let jac = [[s(view.fx) / z, zero, s(-view.fx) * tx / z], [zero, s(view.fy) / z, s(-view.fy) * ty / z]];
-    let cov3d = &lanes_in.cov3d;
     let c = |i: usize, j: usize| {
         const UPPER: [[usize; 3]; 3] = [[0, 1, 2], [1, 3, 4], [2, 4, 5]];
         cov3d[UPPER[i][j]]
@@ -76,18 +90,20 @@ pub(super) fn splats_x8(
     let jc: [[f32x8; 3]; 2] = std::array::from_fn(|i| {
         std::array::from_fn(|j| jac[i][0] * cov_cam[0][j] + jac[i][1] * cov_cam[1][j] + jac[i][2] * cov_cam[2][j])
     });
-    let cov2d: [[f32x8; 2]; 2] = std::array::from_fn(|i| {
+    let mut cov2d: [[f32x8; 2]; 2] = std::array::from_fn(|i| {
         std::array::from_fn(|k| jc[i][0] * jac[k][0] + jc[i][1] * jac[k][1] + jc[i][2] * jac[k][2])
     });
     let dilation = s(COV2D_DILATION as f32);
-    let (c00, c01, c10, c11) = (cov2d[0][0] + dilation, cov2d[0][1], cov2d[1][0], cov2d[1][1] + dilation);
+    cov2d[0][0] += dilation;
+    cov2d[1][1] += dilation;
+    let [[c00, c01], [c10, c11]] = cov2d;
     let det = c00 * c11 - c01 * c10;
     // `det <= 0 || !det.is_finite()` culls: NaN compares false.
     let projects = (det.simd_gt(zero) & det.simd_lt(s(f32::INFINITY))).to_bitmask();
-    let conic = [c11 / det, -c01 / det, c00 / det];
+    let conic = [[c11 / det, -c01 / det], [-c10 / det, c00 / det]];
     let mean2d = [s(view.fx) * p[0] / z + s(view.cx), s(view.fy) * p[1] / z + s(view.cy)];
 
-    // The SH colour along the unit direction from the camera centre.
+    // The unit direction from the camera centre.
     let offset: [f32x8; 3] = std::array::from_fn(|k| m[k] - s(view.center[k]));
     let dir_len = (offset[0] * offset[0] + offset[1] * offset[1] + offset[2] * offset[2]).sqrt();
     let away = dir_len.simd_gt(zero);
@@ -96,31 +112,73 @@ pub(super) fn splats_x8(
         away.select(offset[1] / dir_len, zero),
         away.select(offset[2] / dir_len, f32x8::ONE),
     ];
-    let degree = settings.sh_degree(gaussians.sh_degree);
-    let basis = basis_x8(degree, dir);
-    let num_coeffs = num_sh_coeffs(degree);
+    ViewTermsX8 {
+        p_cam: p,
+        tan_clamped: [tx, ty],
+        tan_inside: [in_x, in_y],
+        jac,
+        cov_cam,
+        cov2d,
+        conic,
+        projects,
+        mean2d,
+        dir,
+        dir_len,
+    }
+}
 
-    let arrays = |v: [f32x8; 2]| v.map(|x| x.to_array());
-    let (mean2d, [c00, c01, c10, c11], conic, z) =
-        (arrays(mean2d), [c00, c01, c10, c11].map(|x| x.to_array()), conic.map(|x| x.to_array()), z.to_array());
-    let basis = basis.map(|b| b.to_array());
-    for l in 0..n {
-        if projects >> l & 1 == 0 {
-            write(l, Splat::default());
-            continue;
-        }
-        // `view_terms`' accumulation, per lane: the coefficients are contiguous per Gaussian.
+/// `view_terms`' `color_unclamped` of the first `n` lanes: `Σ_k basis_k(dir)·sh_k + 0.5`, the basis eight
+/// lanes at a time, the sum per lane (a Gaussian's coefficients are contiguous).
+#[inline]
+pub(crate) fn colors_x8(
+    gaussians: &Gaussians,
+    index: &[usize; 8],
+    n: usize,
+    dir: [f32x8; 3],
+    settings: &RenderSettings,
+) -> [[f32; 3]; 8] {
+    let degree = settings.sh_degree(gaussians.sh_degree);
+    let basis = basis_x8(degree, dir).map(|b| b.to_array());
+    let mut colors = [[0.5f32; 3]; 8];
+    for (l, color) in colors.iter_mut().enumerate().take(n) {
         let coeffs = gaussians.sh_of(index[l]);
-        let mut color = [0.5f32; 3];
-        for (k, b) in basis.iter().enumerate().take(num_coeffs) {
+        for (k, b) in basis.iter().enumerate().take(num_sh_coeffs(degree)) {
             for (ch, out) in color.iter_mut().enumerate() {
                 *out += b[l] * coeffs[3 * k + ch];
             }
         }
-        let cov2d = Matrix2::new(c00[l], c01[l], c10[l], c11[l]);
-        let conic = Matrix2::new(conic[0][l], conic[1][l], conic[1][l], conic[2][l]);
+    }
+    colors
+}
+
+/// The splats of the first `n` Gaussians of `lanes` (which passed the near/far and opacity culls), each
+/// handed to `write(lane, splat)`: those of the scalar projection, bit for bit.
+#[inline]
+pub(super) fn splats_x8(
+    gaussians: &Gaussians,
+    lanes_in: &Lanes,
+    n: usize,
+    view: &View<f32>,
+    camera: &Camera,
+    settings: &RenderSettings,
+    mut write: impl FnMut(usize, Splat),
+) {
+    let index = &lanes_in.index;
+    let v = view_terms_x8(gaussians, index, &lanes_in.cov3d, view);
+    let colors = colors_x8(gaussians, index, n, v.dir, settings);
+    let mean2d = v.mean2d.map(|x| x.to_array());
+    let cov2d = v.cov2d.map(|row| row.map(|x| x.to_array()));
+    let conic = v.conic.map(|row| row.map(|x| x.to_array()));
+    let z = v.p_cam[2].to_array();
+    for l in 0..n {
+        if v.projects >> l & 1 == 0 {
+            write(l, Splat::default());
+            continue;
+        }
+        let cov2d = Matrix2::new(cov2d[0][0][l], cov2d[0][1][l], cov2d[1][0][l], cov2d[1][1][l]);
+        let conic = Matrix2::new(conic[0][0][l], conic[0][1][l], conic[1][0][l], conic[1][1][l]);
         let (opacity, level) = (lanes_in.opacity[l], lanes_in.level[l]);
-        let splat = splat_of([mean2d[0][l], mean2d[1][l]], &cov2d, &conic, z[l], opacity, level, color, camera);
+        let splat = splat_of([mean2d[0][l], mean2d[1][l]], &cov2d, &conic, z[l], opacity, level, colors[l], camera);
         write(l, splat);
     }
 }
