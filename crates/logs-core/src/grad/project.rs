@@ -9,14 +9,23 @@
 //!   (`dΣ_cam = [φ]×Σ_cam − Σ_cam[φ]×`) and the SH view direction (the camera centre moves by `−Rᵀρ`).
 //!
 //! Gaussians are processed in fixed-size chunks whose f64 pose sums are added in chunk order, so the result
-//! does not depend on the thread count. The pose-only path skips every parameter gradient.
+//! does not depend on the thread count. The pose-only path skips every parameter gradient. Within a chunk the
+//! Gaussians with a backward are packed and run eight at a time (`gaussian_backward_x8`), each lane doing the
+//! operations of the plain per-Gaussian `gaussian_backward` in its order: the same gradients bit for bit
+//! (tested against it).
 
-use nalgebra::{Matrix2, Matrix3, Vector3};
+#[cfg(test)]
+use nalgebra::Matrix2;
+use nalgebra::{Matrix3, Vector3};
 use rayon::prelude::*;
+use wide::f32x8;
 
 use super::rasterize::SplatGrads;
 use crate::gaussians::Gaussians;
-use crate::render::project::{intermediates, View};
+#[cfg(test)]
+use crate::render::project::intermediates;
+use crate::render::project::{sigmoid, View};
+use crate::render::project_x8::{colors_x8, local_frame_x8, view_terms_x8};
 use crate::render::RenderState;
 use crate::sh;
 
@@ -43,6 +52,7 @@ impl GaussianGrads {
 }
 
 /// Where one Gaussian's parameter gradients go (absent on the pose-only path).
+#[cfg(test)]
 struct ParamOut<'a> {
     v_mean: &'a mut [f32; 3],
     v_log_scale: &'a mut [f32; 3],
@@ -70,7 +80,9 @@ fn rotation_vjp(q: [f32; 4], v: &Matrix3<f32>) -> [f32; 4] {
     ]
 }
 
-/// Backward of one Gaussian; returns its contribution to the pose gradient `[ρ; φ]`.
+/// Backward of one Gaussian; returns its contribution to the pose gradient `[ρ; φ]`. The plain reference of
+/// [`gaussian_backward_x8`] (tested to give the same bits).
+#[cfg(test)]
 fn gaussian_backward(
     gaussians: &Gaussians,
     i: usize,
@@ -79,20 +91,10 @@ fn gaussian_backward(
     sg: &SplatGrads,
     out: Option<ParamOut>,
 ) -> [f64; 6] {
-    if !state.splats[i].is_visible() {
+    if !has_backward(i, state, sg) {
         return [0.0; 6];
     }
-    let v_mean2d = sg.v_mean2d[i];
-    let v_conic = sg.v_conic[i];
-    let v_col = sg.v_color[i];
-    if v_mean2d == [0.0; 2]
-        && v_conic == [0.0; 3]
-        && v_col == [0.0; 3]
-        && sg.v_opacity[i] == 0.0
-        && sg.v_depth[i] == 0.0
-    {
-        return [0.0; 6];
-    }
+    let (v_mean2d, v_conic, v_col) = (sg.v_mean2d[i], sg.v_conic[i], sg.v_color[i]);
     let it = intermediates::<f32>(gaussians, i, view, &state.settings).expect("a visible splat projects");
     let (fx, fy) = (view.fx, view.fy);
     let p = it.p_cam;
@@ -101,22 +103,7 @@ fn gaussian_backward(
     // Colour → SH coefficients and view direction (zero where the clamp at 0 is active).
     let v_c = [0, 1, 2].map(|ch| if it.view.color_unclamped[ch] > 0.0 { v_col[ch] } else { 0.0 });
     let degree = state.settings.sh_degree(gaussians.sh_degree);
-    let k_coeffs = crate::gaussians::num_sh_coeffs(degree);
-    let mut v_offset = Vector3::zeros();
-    if v_c != [0.0; 3] {
-        let coeffs = gaussians.sh_of(i);
-        if degree > 0 {
-            let mut dbasis = [[0.0f32; 3]; 16];
-            sh::basis_grad(degree, it.view.dir, &mut dbasis);
-            let mut v_dir = Vector3::<f32>::zeros();
-            for (k, db) in dbasis.iter().enumerate().take(k_coeffs).skip(1) {
-                let s = coeffs[3 * k] * v_c[0] + coeffs[3 * k + 1] * v_c[1] + coeffs[3 * k + 2] * v_c[2];
-                v_dir += Vector3::from(*db) * s;
-            }
-            let d = Vector3::from(it.view.dir);
-            v_offset = (v_dir - d * d.dot(&v_dir)) / it.view.dir_len;
-        }
-    }
+    let v_offset = Vector3::from(offset_vjp(gaussians, i, degree, it.view.dir, it.view.dir_len, v_c));
 
     // Screen mean and depth → camera-space mean.
     let mut v_p = Vector3::new(
@@ -163,16 +150,7 @@ fn gaussian_backward(
     *out.v_mean = [v_mean.x, v_mean.y, v_mean.z];
     let op = it.opacity;
     *out.v_raw_opacity = sg.v_opacity[i] * op * (1.0 - op);
-    out.v_sh.fill(0.0);
-    if v_c != [0.0; 3] {
-        let mut basis = [0.0f32; 16];
-        sh::basis(degree, it.view.dir, &mut basis);
-        for (k, b) in basis.iter().enumerate().take(k_coeffs) {
-            for (ch, v) in v_c.iter().enumerate() {
-                out.v_sh[3 * k + ch] = b * v;
-            }
-        }
-    }
+    sh_vjp(degree, it.view.dir, v_c, out.v_sh);
 
     // Camera covariance → world covariance → (rotation, scales) → (quaternion, log-scales).
     let v_cov3d = w.transpose() * v_cov_cam * w;
@@ -187,11 +165,207 @@ fn gaussian_backward(
             v_rot[(r, j)] = v_m[(r, j)] * s;
         }
     }
-    let v_qhat = rotation_vjp(it.quat, &v_rot);
-    let qhat = it.quat;
-    let dot: f32 = (0..4).map(|k| qhat[k] * v_qhat[k]).sum();
-    *out.v_quat = [0, 1, 2, 3].map(|k| (v_qhat[k] - qhat[k] * dot) / it.quat_norm);
+    *out.v_quat = quat_vjp(it.quat, it.quat_norm, &v_rot);
     pose
+}
+
+/// `∂L/∂(μ − c)` through the SH colour of Gaussian `i` (degree `degree`) seen along unit direction `dir` at
+/// distance `dir_len`, given `v_c = ∂L/∂colour` where the clamp at 0 is inactive (zero where it is).
+fn offset_vjp(gaussians: &Gaussians, i: usize, degree: usize, dir: [f32; 3], dir_len: f32, v_c: [f32; 3]) -> [f32; 3] {
+    if v_c == [0.0; 3] || degree == 0 {
+        return [0.0; 3];
+    }
+    let coeffs = gaussians.sh_of(i);
+    let mut dbasis = [[0.0f32; 3]; 16];
+    sh::basis_grad(degree, dir, &mut dbasis);
+    let mut v_dir = Vector3::<f32>::zeros();
+    for (k, db) in dbasis.iter().enumerate().take(crate::gaussians::num_sh_coeffs(degree)).skip(1) {
+        let s = coeffs[3 * k] * v_c[0] + coeffs[3 * k + 1] * v_c[1] + coeffs[3 * k + 2] * v_c[2];
+        v_dir += Vector3::from(*db) * s;
+    }
+    let d = Vector3::from(dir);
+    let v_offset = (v_dir - d * d.dot(&v_dir)) / dir_len;
+    [v_offset.x, v_offset.y, v_offset.z]
+}
+
+/// `∂L/∂sh` (`[K, 3]`, zeros above `degree`) given `v_c = ∂L/∂colour` along `dir`.
+fn sh_vjp(degree: usize, dir: [f32; 3], v_c: [f32; 3], v_sh: &mut [f32]) {
+    v_sh.fill(0.0);
+    if v_c != [0.0; 3] {
+        let mut basis = [0.0f32; 16];
+        sh::basis(degree, dir, &mut basis);
+        for (k, b) in basis.iter().enumerate().take(crate::gaussians::num_sh_coeffs(degree)) {
+            for (ch, v) in v_c.iter().enumerate() {
+                v_sh[3 * k + ch] = b * v;
+            }
+        }
+    }
+}
+
+/// `∂L/∂q` of the unnormalised quaternion `q = ‖q‖·q̂` given `v_rot = ∂L/∂R(q̂)`.
+fn quat_vjp(qhat: [f32; 4], quat_norm: f32, v_rot: &Matrix3<f32>) -> [f32; 4] {
+    let v_qhat = rotation_vjp(qhat, v_rot);
+    let dot: f32 = (0..4).map(|k| qhat[k] * v_qhat[k]).sum();
+    [0, 1, 2, 3].map(|k| (v_qhat[k] - qhat[k] * dot) / quat_norm)
+}
+
+/// Whether Gaussian `i` has a backward: a visible splat with a splat gradient that is not all zero.
+#[inline]
+fn has_backward(i: usize, state: &RenderState, sg: &SplatGrads) -> bool {
+    state.splats[i].is_visible()
+        && !(sg.v_mean2d[i] == [0.0; 2]
+            && sg.v_conic[i] == [0.0; 3]
+            && sg.v_color[i] == [0.0; 3]
+            && sg.v_opacity[i] == 0.0
+            && sg.v_depth[i] == 0.0)
+}
+
+/// What [`gaussian_backward_x8`] gives per lane: the pose contribution and, unless pose-only, the parameter
+/// gradients (`v_c` and `dir` for the lane's [`sh_vjp`]).
+#[derive(Clone, Copy, Default)]
+struct LaneGrads {
+    pose: [f32; 6],
+    v_mean: [f32; 3],
+    v_log_scale: [f32; 3],
+    v_quat: [f32; 4],
+    v_raw_opacity: f32,
+    v_c: [f32; 3],
+    dir: [f32; 3],
+}
+
+/// [`gaussian_backward`] of the Gaussians `index[..n]` (each [`has_backward`]), eight at a time: the same
+/// operations lane for lane — nalgebra's order in every product, the Jacobian's zero entries multiplied too —
+/// so the same gradients bit for bit. The SH colour's part and the quaternion's normalisation run per lane
+/// (the same functions as the scalar path). `params`: whether to form the parameter gradients.
+fn gaussian_backward_x8(
+    gaussians: &Gaussians,
+    index: &[usize; 8],
+    n: usize,
+    view: &View<f32>,
+    state: &RenderState,
+    sg: &SplatGrads,
+    params: bool,
+) -> [LaneGrads; 8] {
+    let s = f32x8::splat;
+    let lanes = |f: &dyn Fn(usize) -> f32| f32x8::from(std::array::from_fn::<f32, 8, _>(|l| f(index[l])));
+    let frame = local_frame_x8(gaussians, index);
+    let v = view_terms_x8(gaussians, index, &frame.cov3d, view);
+    let colors = colors_x8(gaussians, index, n, v.dir, &state.settings);
+    let degree = state.settings.sh_degree(gaussians.sh_degree);
+    let (dir, dir_len) = (v.dir.map(|d| d.to_array()), v.dir_len.to_array());
+    let mut out = [LaneGrads::default(); 8];
+    let mut offset = [[0.0f32; 3]; 8];
+    for l in 0..n {
+        let v_col = sg.v_color[index[l]];
+        out[l].v_c = [0, 1, 2].map(|ch| if colors[l][ch] > 0.0 { v_col[ch] } else { 0.0 });
+        out[l].dir = [dir[0][l], dir[1][l], dir[2][l]];
+        offset[l] = offset_vjp(gaussians, index[l], degree, out[l].dir, dir_len[l], out[l].v_c);
+    }
+    let v_offset: [f32x8; 3] = std::array::from_fn(|k| f32x8::from(std::array::from_fn::<f32, 8, _>(|l| offset[l][k])));
+    let (fx, fy) = (s(view.fx), s(view.fy));
+    let [x, y, z] = v.p_cam;
+    let v_mean2d = [lanes(&|i| sg.v_mean2d[i][0]), lanes(&|i| sg.v_mean2d[i][1])];
+    let v_conic: [f32x8; 3] = std::array::from_fn(|k| lanes(&|i| sg.v_conic[i][k]));
+
+    // Screen mean and depth → camera-space mean.
+    let mut v_p = [
+        v_mean2d[0] * fx / z,
+        v_mean2d[1] * fy / z,
+        -(v_mean2d[0] * fx * x + v_mean2d[1] * fy * y) / (z * z) + lanes(&|i| sg.v_depth[i]),
+    ];
+
+    // Conic → 2-D covariance → (Jacobian, camera covariance), as 2×2 / 2×3 / 3×3 products.
+    let half_b = s(0.5) * v_conic[1];
+    let g = [[v_conic[0], half_b], [half_b, v_conic[2]]];
+    let mul22 = |a: &[[f32x8; 2]; 2], b: &[[f32x8; 2]; 2]| -> [[f32x8; 2]; 2] {
+        std::array::from_fn(|i| std::array::from_fn(|k| a[i][0] * b[0][k] + a[i][1] * b[1][k]))
+    };
+    let mul33 = |a: &[[f32x8; 3]; 3], b: &[[f32x8; 3]; 3]| -> [[f32x8; 3]; 3] {
+        std::array::from_fn(|i| std::array::from_fn(|j| a[i][0] * b[0][j] + a[i][1] * b[1][j] + a[i][2] * b[2][j]))
+    };
+    let v_cov2d = mul22(&mul22(&v.conic, &g), &v.conic).map(|row| row.map(|e| -e));
+    let two_v = v_cov2d.map(|row| row.map(|e| s(2.0) * e));
+    let (jac, cov_cam) = (&v.jac, &v.cov_cam);
+    let two_v_jac: [[f32x8; 3]; 2] =
+        std::array::from_fn(|i| std::array::from_fn(|j| two_v[i][0] * jac[0][j] + two_v[i][1] * jac[1][j]));
+    let v_jac: [[f32x8; 3]; 2] = std::array::from_fn(|i| {
+        std::array::from_fn(|j| {
+            two_v_jac[i][0] * cov_cam[0][j] + two_v_jac[i][1] * cov_cam[1][j] + two_v_jac[i][2] * cov_cam[2][j]
+        })
+    });
+    let jt_v: [[f32x8; 2]; 3] =
+        std::array::from_fn(|i| std::array::from_fn(|j| jac[0][i] * v_cov2d[0][j] + jac[1][i] * v_cov2d[1][j]));
+    let v_cov_cam: [[f32x8; 3]; 3] =
+        std::array::from_fn(|i| std::array::from_fn(|k| jt_v[i][0] * jac[0][k] + jt_v[i][1] * jac[1][k]));
+
+    // Jacobian → camera-space mean (J00 = fx/z, J02 = −fx·rx/z, J11 = fy/z, J12 = −fy·ry/z).
+    let [rx, ry] = v.tan_clamped;
+    let z2 = z * z;
+    v_p[2] += s(-view.fx) / z2 * v_jac[0][0] - fy / z2 * v_jac[1][1];
+    let (inside_x, inside_y) = (v.tan_inside[0], v.tan_inside[1]);
+    let x_in = v_p[0] + s(-view.fx) / z2 * v_jac[0][2];
+    let (z_in, z_out) = (v_p[2] + s(2.0) * fx * x / (z2 * z) * v_jac[0][2], v_p[2] + fx * rx / z2 * v_jac[0][2]);
+    (v_p[0], v_p[2]) = (inside_x.select(x_in, v_p[0]), inside_x.select(z_in, z_out));
+    let y_in = v_p[1] + s(-view.fy) / z2 * v_jac[1][2];
+    let (z_in, z_out) = (v_p[2] + s(2.0) * fy * y / (z2 * z) * v_jac[1][2], v_p[2] + fy * ry / z2 * v_jac[1][2]);
+    (v_p[1], v_p[2]) = (inside_y.select(y_in, v_p[1]), inside_y.select(z_in, z_out));
+
+    // Pose: translation and rotation through p, the covariance, and the camera centre.
+    let w = |r: usize, c: usize| s(view.rotation[(r, c)]);
+    let (vs, sv) = (mul33(&v_cov_cam, cov_cam), mul33(cov_cam, &v_cov_cam));
+    let a = |i: usize, j: usize| vs[i][j] - sv[i][j];
+    let v_phi_cov = [a(2, 1) - a(1, 2), a(0, 2) - a(2, 0), a(1, 0) - a(0, 1)];
+    let p = v.p_cam;
+    let cross = [p[1] * v_p[2] - p[2] * v_p[1], p[2] * v_p[0] - p[0] * v_p[2], p[0] * v_p[1] - p[1] * v_p[0]];
+    let w_offset: [f32x8; 3] =
+        std::array::from_fn(|r| w(r, 0) * v_offset[0] + w(r, 1) * v_offset[1] + w(r, 2) * v_offset[2]);
+    let pose: [[f32; 8]; 6] = [
+        (v_p[0] + w_offset[0]).to_array(),
+        (v_p[1] + w_offset[1]).to_array(),
+        (v_p[2] + w_offset[2]).to_array(),
+        (cross[0] + v_phi_cov[0]).to_array(),
+        (cross[1] + v_phi_cov[1]).to_array(),
+        (cross[2] + v_phi_cov[2]).to_array(),
+    ];
+    for (l, lane) in out.iter_mut().enumerate().take(n) {
+        lane.pose = std::array::from_fn(|k| pose[k][l]);
+    }
+    if !params {
+        return out;
+    }
+
+    let wt_vp: [f32x8; 3] = std::array::from_fn(|r| w(0, r) * v_p[0] + w(1, r) * v_p[1] + w(2, r) * v_p[2]);
+    let v_mean: [[f32; 8]; 3] = std::array::from_fn(|k| (wt_vp[k] + v_offset[k]).to_array());
+    // Camera covariance → world covariance → (rotation, scales) → (quaternion, log-scales).
+    let wt_vc: [[f32x8; 3]; 3] = std::array::from_fn(|i| {
+        std::array::from_fn(|j| w(0, i) * v_cov_cam[0][j] + w(1, i) * v_cov_cam[1][j] + w(2, i) * v_cov_cam[2][j])
+    });
+    let v_cov3d: [[f32x8; 3]; 3] = std::array::from_fn(|i| {
+        std::array::from_fn(|j| wt_vc[i][0] * w(0, j) + wt_vc[i][1] * w(1, j) + wt_vc[i][2] * w(2, j))
+    });
+    let v_m = mul33(&v_cov3d.map(|row| row.map(|e| s(2.0) * e)), &frame.rot_scale);
+    let rot = &frame.rot;
+    let mut v_log_scale = [[0.0f32; 8]; 3];
+    let mut v_rot = [[[0.0f32; 8]; 3]; 3];
+    for j in 0..3 {
+        let scale = frame.scales[j];
+        let v_s = rot[0][j] * v_m[0][j] + rot[1][j] * v_m[1][j] + rot[2][j] * v_m[2][j];
+        v_log_scale[j] = (v_s * scale).to_array();
+        for r in 0..3 {
+            v_rot[r][j] = (v_m[r][j] * scale).to_array();
+        }
+    }
+    let (quat, quat_norm) = (frame.quat.map(|q| q.to_array()), frame.quat_norm.to_array());
+    for (l, lane) in out.iter_mut().enumerate().take(n) {
+        let i = index[l];
+        lane.v_mean = std::array::from_fn(|k| v_mean[k][l]);
+        let op = sigmoid(gaussians.raw_opacities[i]);
+        lane.v_raw_opacity = sg.v_opacity[i] * op * (1.0 - op);
+        lane.v_log_scale = std::array::from_fn(|j| v_log_scale[j][l]);
+        let v_rot = Matrix3::from_fn(|r, c| v_rot[r][c][l]);
+        lane.v_quat = quat_vjp(std::array::from_fn(|k| quat[k][l]), quat_norm[l], &v_rot);
+    }
+    out
 }
 
 fn sum_in_order(parts: Vec<[f64; 6]>) -> [f64; 6] {
@@ -201,6 +375,59 @@ fn sum_in_order(parts: Vec<[f64; 6]>) -> [f64; 6] {
         }
         acc
     })
+}
+
+/// Where a chunk's parameter gradients go (Gaussians `first..first + len`).
+struct ChunkOut<'a> {
+    v_means: &'a mut [[f32; 3]],
+    v_log_scales: &'a mut [[f32; 3]],
+    v_quats: &'a mut [[f32; 4]],
+    v_raw_opacities: &'a mut [f32],
+    v_sh: &'a mut [f32],
+}
+
+/// The backward of the Gaussians `first..first + len`: those [`has_backward`] keeps, packed, eight at a time;
+/// returns the chunk's pose sum in Gaussian order (the others add exact zeros in the scalar path, so leaving
+/// them out changes no bit) and fills `out` when given (the others keep their zeros).
+fn backward_chunk(
+    gaussians: &Gaussians,
+    first: usize,
+    len: usize,
+    view: &View<f32>,
+    state: &RenderState,
+    sg: &SplatGrads,
+    mut out: Option<ChunkOut>,
+) -> [f64; 6] {
+    let k3 = gaussians.num_sh_coeffs() * 3;
+    let degree = state.settings.sh_degree(gaussians.sh_degree);
+    let mut kept = [0usize; CHUNK];
+    let mut num_kept = 0;
+    for i in first..first + len {
+        if has_backward(i, state, sg) {
+            kept[num_kept] = i;
+            num_kept += 1;
+        }
+    }
+    let mut pose = [0.0f64; 6];
+    for group in kept[..num_kept].chunks(8) {
+        // Lanes past the group's end repeat its last Gaussian; their results are not used.
+        let index: [usize; 8] = std::array::from_fn(|l| group[l.min(group.len() - 1)]);
+        let lanes = gaussian_backward_x8(gaussians, &index, group.len(), view, state, sg, out.is_some());
+        for (&i, lane) in group.iter().zip(&lanes) {
+            for k in 0..6 {
+                pose[k] += lane.pose[k] as f64;
+            }
+            if let Some(out) = out.as_mut() {
+                let j = i - first;
+                out.v_means[j] = lane.v_mean;
+                out.v_log_scales[j] = lane.v_log_scale;
+                out.v_quats[j] = lane.v_quat;
+                out.v_raw_opacities[j] = lane.v_raw_opacity;
+                sh_vjp(degree, lane.dir, lane.v_c, &mut out.v_sh[j * k3..(j + 1) * k3]);
+            }
+        }
+    }
+    pose
 }
 
 /// Parameter and pose gradients from per-splat gradients.
@@ -217,21 +444,9 @@ pub fn project_backward(gaussians: &Gaussians, state: &RenderState, sg: &SplatGr
         .zip(grads.v_sh.par_chunks_mut(CHUNK * k3.max(1)))
         .enumerate()
         .map(|(chunk, ((((v_means, v_log_scales), v_quats), v_raw_opacities), v_sh))| {
-            let mut pose = [0.0; 6];
-            for (j, v_mean) in v_means.iter_mut().enumerate() {
-                let out = ParamOut {
-                    v_mean,
-                    v_log_scale: &mut v_log_scales[j],
-                    v_quat: &mut v_quats[j],
-                    v_raw_opacity: &mut v_raw_opacities[j],
-                    v_sh: &mut v_sh[j * k3..(j + 1) * k3],
-                };
-                let contribution = gaussian_backward(gaussians, chunk * CHUNK + j, &view, state, sg, Some(out));
-                for k in 0..6 {
-                    pose[k] += contribution[k];
-                }
-            }
-            pose
+            let len = v_means.len();
+            let out = ChunkOut { v_means, v_log_scales, v_quats, v_raw_opacities, v_sh };
+            backward_chunk(gaussians, chunk * CHUNK, len, &view, state, sg, Some(out))
         })
         .collect();
     (grads, sum_in_order(parts))
@@ -243,16 +458,95 @@ pub fn project_backward_pose(gaussians: &Gaussians, state: &RenderState, sg: &Sp
     let n = gaussians.len();
     let parts: Vec<[f64; 6]> = (0..n.div_ceil(CHUNK))
         .into_par_iter()
-        .map(|chunk| {
-            let mut pose = [0.0; 6];
-            for i in chunk * CHUNK..((chunk + 1) * CHUNK).min(n) {
-                let contribution = gaussian_backward(gaussians, i, &view, state, sg, None);
-                for k in 0..6 {
-                    pose[k] += contribution[k];
-                }
-            }
-            pose
-        })
+        .map(|chunk| backward_chunk(gaussians, chunk * CHUNK, CHUNK.min(n - chunk * CHUNK), &view, state, sg, None))
         .collect();
     sum_in_order(parts)
+}
+
+/// The scalar twin of [`project_backward`], Gaussian by Gaussian: the reference the eight-lane path is tested
+/// against.
+#[cfg(test)]
+fn project_backward_scalar(gaussians: &Gaussians, state: &RenderState, sg: &SplatGrads) -> (GaussianGrads, [f64; 6]) {
+    let view = View::<f32>::new(&state.camera, &state.cam_from_world);
+    let k3 = gaussians.num_sh_coeffs() * 3;
+    let mut grads = GaussianGrads::zeros(gaussians.len(), gaussians.num_sh_coeffs());
+    let mut parts = vec![];
+    for chunk in 0..gaussians.len().div_ceil(CHUNK) {
+        let mut pose = [0.0; 6];
+        for i in chunk * CHUNK..((chunk + 1) * CHUNK).min(gaussians.len()) {
+            let out = ParamOut {
+                v_mean: &mut grads.v_means[i],
+                v_log_scale: &mut grads.v_log_scales[i],
+                v_quat: &mut grads.v_quats[i],
+                v_raw_opacity: &mut grads.v_raw_opacities[i],
+                v_sh: &mut grads.v_sh[i * k3..(i + 1) * k3],
+            };
+            let contribution = gaussian_backward(gaussians, i, &view, state, sg, Some(out));
+            for k in 0..6 {
+                pose[k] += contribution[k];
+            }
+        }
+        parts.push(pose);
+    }
+    (grads, sum_in_order(parts))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::grad::rasterize::rasterize_backward;
+    use crate::grad::ImageCotangents;
+    use crate::render::{render, RenderSettings};
+    use crate::rng::Rng;
+    use crate::se3::Pose;
+    use crate::synthetic::{random_scene, SceneSpec};
+    use crate::Camera;
+
+    #[test]
+    fn the_eight_lane_backward_is_the_scalar_one_bit_for_bit() {
+        // Gaussians over a view three times wider than the camera's (many project with x/z or y/z clamped),
+        // SH degree 3 with large coefficients (colour channels clamped at 0), and a cotangent that is zero on
+        // part of the image (splats without a backward).
+        let camera = Camera::new(200.0, 180.0, 80.0, 60.0, 160, 120).unwrap();
+        let wide = Camera::new(200.0 / 3.0, 180.0 / 3.0, 80.0, 60.0, 160, 120).unwrap();
+        let spec = SceneSpec {
+            count: 5000,
+            sh_degree: 3,
+            depth: (0.2, 8.0),
+            log_scale: (-4.0, -1.0),
+            raw_opacity: (-5.0, -1.0),
+            sh_rest: 1.0,
+        };
+        let g = random_scene(5, &spec, &wide, &Pose::identity());
+        let pose = Pose::new(
+            nalgebra::Rotation3::from_euler_angles(-0.05, 0.1, 0.02).into_inner(),
+            nalgebra::Vector3::new(-0.05, 0.03, 0.1),
+        )
+        .unwrap();
+        let settings = RenderSettings { sh_degree_limit: 2, ..Default::default() };
+        let (_, state) = render(&g, &camera, &pose, &settings);
+        let mut rng = Rng::new(3);
+        let n = camera.num_pixels();
+        let mut v_color: Vec<f32> = (0..3 * n).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
+        v_color[..3 * n / 4].fill(0.0);
+        let v_depth: Vec<f32> = (0..n).map(|p| if p < n / 4 { 0.0 } else { rng.uniform(-0.1, 0.1) as f32 }).collect();
+        let sg = rasterize_backward(
+            &state,
+            &ImageCotangents { v_color: &v_color, v_depth: Some(&v_depth), v_occupancy: None },
+        );
+        let kept = (0..g.len()).filter(|&i| has_backward(i, &state, &sg)).count();
+        let visible = state.splats.iter().filter(|s| s.is_visible()).count();
+        assert!(kept > 500 && kept < visible, "the test needs both kinds: {kept} of {visible} visible");
+
+        let (fast, fast_pose) = project_backward(&g, &state, &sg);
+        let (plain, plain_pose) = project_backward_scalar(&g, &state, &sg);
+        assert_eq!(fast_pose.map(f64::to_bits), plain_pose.map(f64::to_bits));
+        assert_eq!(project_backward_pose(&g, &state, &sg).map(f64::to_bits), plain_pose.map(f64::to_bits));
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<u32>>();
+        assert_eq!(bits(fast.v_means.as_flattened()), bits(plain.v_means.as_flattened()));
+        assert_eq!(bits(fast.v_log_scales.as_flattened()), bits(plain.v_log_scales.as_flattened()));
+        assert_eq!(bits(fast.v_quats.as_flattened()), bits(plain.v_quats.as_flattened()));
+        assert_eq!(bits(&fast.v_raw_opacities), bits(&plain.v_raw_opacities));
+        assert_eq!(bits(&fast.v_sh), bits(&plain.v_sh));
+    }
 }

@@ -174,7 +174,7 @@ pub fn quat_to_rotation<T: RealField + Copy>(q: [T; 4]) -> Matrix3<T> {
 
 /// `sigmoid(raw)`, the opacity of a raw opacity.
 #[inline(always)]
-fn sigmoid<T: RealField + Copy>(raw: T) -> T {
+pub(crate) fn sigmoid<T: RealField + Copy>(raw: T) -> T {
     T::one() / (T::one() + (-raw).exp())
 }
 

@@ -183,13 +183,23 @@ pub(super) fn splats_x8(
     }
 }
 
-/// [`super::project::local_covariance`]'s `Σ = R S Sᵀ Rᵀ` (upper triangle) of the Gaussians `index`, its
-/// exponentials per lane (they are libm's).
+/// [`super::project::local_covariance`] of eight Gaussians: `‖q‖`, `q̂ = q/‖q‖`, `R(q̂)`, the scales, `R S`
+/// and `Σ = (R S)(R S)ᵀ` (upper triangle), the exponentials per lane (they are libm's).
+pub(crate) struct LocalFrameX8 {
+    pub quat_norm: f32x8,
+    pub quat: [f32x8; 4],
+    pub rot: [[f32x8; 3]; 3],
+    pub scales: [f32x8; 3],
+    pub rot_scale: [[f32x8; 3]; 3],
+    pub cov3d: [f32x8; 6],
+}
+
 #[inline]
-pub(super) fn local_covariance_x8(gaussians: &Gaussians, index: &[usize; 8]) -> [f32x8; 6] {
+pub(crate) fn local_frame_x8(gaussians: &Gaussians, index: &[usize; 8]) -> LocalFrameX8 {
     let q: [f32x8; 4] = std::array::from_fn(|k| lanes(|l| gaussians.quats[index[l]][k]));
-    let norm = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
-    let [w, x, y, z] = q.map(|v| v / norm);
+    let quat_norm = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
+    let quat = q.map(|v| v / quat_norm);
+    let [w, x, y, z] = quat;
     let (one, two) = (f32x8::ONE, f32x8::splat(2.0));
     // `quat_to_rotation`.
     let rot = [
@@ -205,7 +215,14 @@ pub(super) fn local_covariance_x8(gaussians: &Gaussians, index: &[usize; 8]) -> 
         std::array::from_fn(|j| rot[i][0] * diag(0, j) + rot[i][1] * diag(1, j) + rot[i][2] * diag(2, j))
     });
     let cov = |i: usize, j: usize| rs[i][0] * rs[j][0] + rs[i][1] * rs[j][1] + rs[i][2] * rs[j][2];
-    [cov(0, 0), cov(0, 1), cov(0, 2), cov(1, 1), cov(1, 2), cov(2, 2)]
+    let cov3d = [cov(0, 0), cov(0, 1), cov(0, 2), cov(1, 1), cov(1, 2), cov(2, 2)];
+    LocalFrameX8 { quat_norm, quat, rot, scales, rot_scale: rs, cov3d }
+}
+
+/// The world covariances (upper triangles) of [`local_frame_x8`].
+#[inline]
+pub(super) fn local_covariance_x8(gaussians: &Gaussians, index: &[usize; 8]) -> [f32x8; 6] {
+    local_frame_x8(gaussians, index).cov3d
 }
 
 /// [`sh::basis`] of eight directions: the same expressions, constant by constant.
