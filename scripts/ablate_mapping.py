@@ -45,6 +45,9 @@ def main() -> None:
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--half", default="validation", choices=("validation", "report", "all"))
     parser.add_argument("--depth", action="store_true", help="refine with the query depth too (RGB-D)")
+    parser.add_argument(
+        "--refine-downscale", type=float, default=None, help="refinement resolution (default: the map's)"
+    )
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     path, fmt, split, depth = CASES[args.case]
@@ -58,9 +61,9 @@ def main() -> None:
         if not (map_dir / "map.json").is_file():
             build_map(path, fmt, map_dir, config, split=split, dataset_options={})
         map_seconds = time.perf_counter() - t0
-        variants = {"GN": LocalizeConfig()}
+        variants = {"GN": LocalizeConfig(downscale=args.refine_downscale)}
         if args.depth:
-            variants["GN RGB-D"] = LocalizeConfig(use_depth=True)
+            variants["GN RGB-D"] = LocalizeConfig(use_depth=True, downscale=args.refine_downscale)
         localizers = {k: Localizer(map_dir, v) for k, v in variants.items()}
         base_loc = next(iter(localizers.values()))
         frames = query_frames_from_dataset(path, fmt, None, base_loc.info)
@@ -84,6 +87,7 @@ def main() -> None:
                 at_truth_out["map_frame_cam_from_world"]
             )
         row = {"variant": name, "settings": text, "map_s": round(map_seconds, 1), "half": args.half}
+        row["refine_downscale"] = base_loc.downscale
         info = base_loc.info
         row |= {
             "gaussians": info.stats["num_gaussians"],
