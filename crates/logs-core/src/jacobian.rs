@@ -720,15 +720,12 @@ mod tests {
     use super::*;
     use crate::render::{project::Prepared, render, RenderSettings};
     use crate::se3::Pose;
-    use crate::synthetic::{random_scene, SceneSpec};
-    use crate::Camera;
+    use crate::synthetic::{wide_view_scene, SceneSpec};
 
     #[test]
     fn the_eight_lane_tangents_are_the_scalar_ones_bit_for_bit() {
-        // Gaussians over a view three times wider than the camera's, so that many project with their x/z or
-        // y/z clamped; SH degree 3 with large coefficients, so that some colour channels clamp at 0.
-        let camera = Camera::new(200.0, 180.0, 80.0, 60.0, 160, 120).unwrap();
-        let wide = Camera::new(200.0 / 3.0, 180.0 / 3.0, 80.0, 60.0, 160, 120).unwrap();
+        // Many tangents clamped ([`wide_view_scene`]); SH degree 3 with large coefficients, so that some colour
+        // channels clamp at 0.
         let spec = SceneSpec {
             count: 4000,
             sh_degree: 3,
@@ -737,7 +734,7 @@ mod tests {
             raw_opacity: (-3.0, 4.0),
             sh_rest: 1.0,
         };
-        let g = random_scene(11, &spec, &wide, &Pose::identity());
+        let (g, camera) = wide_view_scene(11, &spec);
         let prepared = Prepared::new(&g);
         let pose = Pose::new(
             nalgebra::Rotation3::from_euler_angles(0.05, -0.1, 0.02).into_inner(),

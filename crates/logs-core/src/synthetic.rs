@@ -47,6 +47,15 @@ pub fn random_scene(seed: u64, spec: &SceneSpec, camera: &Camera, cam_from_world
     g
 }
 
+/// A 160×120 camera at the identity and `spec`'s Gaussians spread over a view three times wider than its own:
+/// many straddle the image border or lie outside it, and many of those inside project with their `x/z` or `y/z`
+/// clamped (the tests of the eight-lane projection paths against the scalar ones).
+pub fn wide_view_scene(seed: u64, spec: &SceneSpec) -> (Gaussians, Camera) {
+    let camera = Camera::new(200.0, 180.0, 80.0, 60.0, 160, 120).expect("a valid camera");
+    let wide = Camera::new(200.0 / 3.0, 180.0 / 3.0, 80.0, 60.0, 160, 120).expect("a valid camera");
+    (random_scene(seed, spec, &wide, &Pose::identity()), camera)
+}
+
 /// The ranges of [`frustum_scene`]: depths 2–6, σ about 1–5 cm (a few pixels at VGA), opacities 0.12–0.95,
 /// view-dependent colour of amplitude 0.2 per SH coefficient.
 pub fn frustum_spec(count: usize, sh_degree: usize) -> SceneSpec {

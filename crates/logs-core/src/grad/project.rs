@@ -499,16 +499,12 @@ mod tests {
     use crate::render::{render, RenderSettings};
     use crate::rng::Rng;
     use crate::se3::Pose;
-    use crate::synthetic::{random_scene, SceneSpec};
-    use crate::Camera;
+    use crate::synthetic::{wide_view_scene, SceneSpec};
 
     #[test]
     fn the_eight_lane_backward_is_the_scalar_one_bit_for_bit() {
-        // Gaussians over a view three times wider than the camera's (many project with x/z or y/z clamped),
-        // SH degree 3 with large coefficients (colour channels clamped at 0), and a cotangent that is zero on
-        // part of the image (splats without a backward).
-        let camera = Camera::new(200.0, 180.0, 80.0, 60.0, 160, 120).unwrap();
-        let wide = Camera::new(200.0 / 3.0, 180.0 / 3.0, 80.0, 60.0, 160, 120).unwrap();
+        // Many tangents clamped ([`wide_view_scene`]), SH degree 3 with large coefficients (colour channels
+        // clamped at 0), and a cotangent that is zero on part of the image (splats without a backward).
         let spec = SceneSpec {
             count: 5000,
             sh_degree: 3,
@@ -517,7 +513,7 @@ mod tests {
             raw_opacity: (-5.0, -1.0),
             sh_rest: 1.0,
         };
-        let g = random_scene(5, &spec, &wide, &Pose::identity());
+        let (g, camera) = wide_view_scene(5, &spec);
         let pose = Pose::new(
             nalgebra::Rotation3::from_euler_angles(-0.05, 0.1, 0.02).into_inner(),
             nalgebra::Vector3::new(-0.05, 0.03, 0.1),

@@ -663,14 +663,11 @@ fn project_chunks(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::synthetic::{random_scene, SceneSpec};
+    use crate::synthetic::{wide_view_scene, SceneSpec};
 
     /// Gaussians spread over a view three times wider than the camera's, large ones included, so that many
     /// straddle the image border or lie just outside it.
     fn straddling_scene() -> (Gaussians, Camera, Pose) {
-        let camera = Camera::new(200.0, 180.0, 80.0, 60.0, 160, 120).unwrap();
-        let wide = Camera::new(200.0 / 3.0, 180.0 / 3.0, 80.0, 60.0, 160, 120).unwrap();
-        let pose = Pose::identity();
         let spec = SceneSpec {
             count: 20_000,
             sh_degree: 3,
@@ -679,7 +676,8 @@ mod tests {
             raw_opacity: (-7.0, 4.0),
             sh_rest: 0.2,
         };
-        (random_scene(7, &spec, &wide, &pose), camera, pose)
+        let (g, camera) = wide_view_scene(7, &spec);
+        (g, camera, Pose::identity())
     }
 
     #[test]
