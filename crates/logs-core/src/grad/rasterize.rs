@@ -19,7 +19,8 @@
 //! with per-pixel state (`T`, `Q`) in the tile's vectors and the entry's sums in registers; the α of eight
 //! vectors are computed together first (as in the forward pass), then each vector's update in order.
 //! Per-entry sums go to a buffer aligned with the tile lists and are then added per splat in tile order, in
-//! parallel over the splats, so the result does not depend on the thread count.
+//! parallel over ranges of splats (each task streaming through all entries for its own), so the result does
+//! not depend on the thread count.
 
 use rayon::prelude::*;
 
@@ -229,21 +230,10 @@ pub fn rasterize_backward(state: &RenderState, cot: &ImageCotangents) -> SplatGr
         }
     });
 
-    // Each splat's entries, in tile order (a counting sort of the entries by splat).
+    // Each splat's entry sums added in tile order (the order of `ids`). In parallel over ranges of splats,
+    // each task streaming through all the entries and adding those of its own splats: the entries are read in
+    // order, and each splat's additions happen in the same order whatever the split.
     let n = state.splats.len();
-    let mut start = vec![0u32; n + 1];
-    for &id in &bins.ids {
-        start[id as usize + 1] += 1;
-    }
-    for i in 0..n {
-        start[i + 1] += start[i];
-    }
-    let mut cursor = start.clone();
-    let mut entries = vec![0u32; bins.ids.len()];
-    for (e, &id) in bins.ids.iter().enumerate() {
-        entries[cursor[id as usize] as usize] = e as u32;
-        cursor[id as usize] += 1;
-    }
     let mut grads = SplatGrads {
         v_mean2d: vec![[0.0; 2]; n],
         v_conic: vec![[0.0; 3]; n],
@@ -251,25 +241,27 @@ pub fn rasterize_backward(state: &RenderState, cot: &ImageCotangents) -> SplatGr
         v_color: vec![[0.0; 3]; n],
         v_depth: vec![0.0; n],
     };
-    const CHUNK: usize = 4096;
+    let part = n.div_ceil(2 * rayon::current_num_threads()).max(1);
     grads
         .v_mean2d
-        .par_chunks_mut(CHUNK)
-        .zip(grads.v_conic.par_chunks_mut(CHUNK))
-        .zip(grads.v_opacity.par_chunks_mut(CHUNK))
-        .zip(grads.v_color.par_chunks_mut(CHUNK))
-        .zip(grads.v_depth.par_chunks_mut(CHUNK))
+        .par_chunks_mut(part)
+        .zip(grads.v_conic.par_chunks_mut(part))
+        .zip(grads.v_opacity.par_chunks_mut(part))
+        .zip(grads.v_color.par_chunks_mut(part))
+        .zip(grads.v_depth.par_chunks_mut(part))
         .enumerate()
         .for_each(|(chunk, ((((v_mean2d, v_conic), v_opacity), v_color), v_depth))| {
-            for j in 0..v_mean2d.len() {
-                let i = chunk * CHUNK + j;
-                let mut acc = [0.0f32; 10];
-                for &e in &entries[start[i] as usize..start[i + 1] as usize] {
-                    let g = &entry_grads[e as usize];
+            let (first, len) = (chunk * part, v_mean2d.len());
+            let mut acc = vec![[0.0f32; 10]; len];
+            for (&id, g) in bins.ids.iter().zip(&entry_grads) {
+                let j = (id as usize).wrapping_sub(first);
+                if j < len {
                     for k in 0..10 {
-                        acc[k] += g[k];
+                        acc[j][k] += g[k];
                     }
                 }
+            }
+            for (j, acc) in acc.iter().enumerate() {
                 v_mean2d[j] = [acc[0], acc[1]];
                 v_conic[j] = [acc[2], acc[3], acc[4]];
                 v_opacity[j] = acc[5];
