@@ -18,11 +18,12 @@
 //!
 //! [`project`] and [`project_prepared`] run eight Gaussians at a time: the early test (`surely_outside_x8`),
 //! then the Gaussians it keeps, packed, through the covariance, conic and colour (`project_x8`). Each lane does
-//! the scalar path's operations in its order, so the splats are those of [`splat`] bit for bit (tested); the
-//! scalar path stays the reference, and the backward pass recomputes with it.
+//! the scalar path's operations in its order, so the splats are those of [`splat`] bit for bit (tested). The
+//! pose tangents and the projection backward recompute eight at a time the same way (`project_x8`'s
+//! `view_terms_x8`), each tested against its scalar twin on `intermediates`.
 //!
-//! `intermediates` is generic over the float type: the fast path runs it in f32, the plain reference renderer
-//! and the finite-difference tests in f64, so both render the very same function.
+//! `intermediates` is generic over the float type: the scalar path runs it in f32, the plain reference renderer
+//! and the finite-difference tests in f64, so all of them render the very same function.
 
 use nalgebra::{Matrix2, Matrix2x3, Matrix3, RealField, Vector3};
 use rayon::prelude::*;
