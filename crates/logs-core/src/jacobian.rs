@@ -16,7 +16,9 @@
 //! is constant) moves with `p`, so `dΣ' = dJ Σ_cam Jᵀ + J dΣ_cam Jᵀ + J Σ_cam dJᵀ` and the conic
 //! `d(Σ'⁻¹) = −Σ'⁻¹ dΣ' Σ'⁻¹`; the screen mean and the depth follow `p`; the colour follows the SH view
 //! direction `(μ − c)/‖μ − c‖`, where the camera centre moves by `dc = −Wᵀρ` (rotations about the centre
-//! leave it in place). Opacity does not depend on the pose.
+//! leave it in place). Opacity does not depend on the pose. Refinement computes them eight splats at a time
+//! (`gaussian_tangents_x8`, the same operations lane for lane as the scalar `gaussian_tangents` that
+//! [`splat_tangents`] runs, tested bit for bit); the colour's part uses the SH degree the render evaluates.
 //!
 //! # Per pixel, front to back
 //! `dα_i = α_i·dpower_i` (0 where clamped), `dC += dc_i α_i T_i + c_i dα_i T_i + c_i α_i dT_i`,
@@ -133,15 +135,18 @@ fn gaussian_tangents(
         out.conic[2][m] = d_conic[(1, 1)];
     }
 
-    out.color = color_tangents(gaussians, i, it.dir, it.dir_len, it.color_unclamped, view);
+    let degree = state.settings.sh_degree(gaussians.sh_degree);
+    out.color = color_tangents(gaussians, i, degree, it.dir, it.dir_len, it.color_unclamped, view);
     out
 }
 
 /// `∂(r, g, b)/∂δ` of Gaussian `i`'s clamped colour, seen along unit direction `dir` at distance `dir_len`
-/// with unclamped colour `color_unclamped`.
+/// with unclamped colour `color_unclamped`, its SH evaluated to `degree` (the render's, which
+/// `RenderSettings::sh_degree_limit` may hold below the map's).
 fn color_tangents(
     gaussians: &Gaussians,
     i: usize,
+    degree: usize,
     dir: [f32; 3],
     dir_len: f32,
     color_unclamped: [f32; 3],
@@ -149,10 +154,10 @@ fn color_tangents(
 ) -> [[f32; 6]; 3] {
     let mut out = [[0.0; 6]; 3];
     // Only the translation moves the camera centre (dc = −Wᵀρ, so d(μ − c) = Wᵀρ).
-    if gaussians.sh_degree > 0 {
+    if degree > 0 {
         let coeffs = gaussians.sh_of(i);
         let mut dbasis = [[0.0f32; 3]; 16];
-        sh::basis_grad(gaussians.sh_degree, dir, &mut dbasis);
+        sh::basis_grad(degree, dir, &mut dbasis);
         let d = Vector3::from(dir);
         for ch in 0..3 {
             if color_unclamped[ch] <= 0.0 {
@@ -160,7 +165,7 @@ fn color_tangents(
             }
             // ∂colour/∂dir, then through the normalisation: ∂colour/∂offset = (I − d dᵀ)·v / ‖offset‖.
             let mut v = Vector3::<f32>::zeros();
-            for (k, db) in dbasis.iter().enumerate().take(gaussians.num_sh_coeffs()).skip(1) {
+            for (k, db) in dbasis.iter().enumerate().take(crate::gaussians::num_sh_coeffs(degree)).skip(1) {
                 v += Vector3::from(*db) * coeffs[3 * k + ch];
             }
             let v_offset = (v - d * d.dot(&v)) / dir_len;
@@ -237,15 +242,26 @@ fn gaussian_tangents_x8(
         d_conic[2][m] = -cdc(1, 1);
     }
     let colors = colors_x8(gaussians, index, n, v.dir, &state.settings);
+    let degree = state.settings.sh_degree(gaussians.sh_degree);
     let (dir, dir_len) = (v.dir.map(|d| d.to_array()), v.dir_len.to_array());
-    let lane = |a: &[f32x8; 6], l: usize| a.map(|x| x.to_array()[l]);
+    let arrays = |a: &[f32x8; 6]| a.map(|x| x.to_array());
+    let (mean2d, d_conic, depth) = (mean2d.each_ref().map(arrays), d_conic.each_ref().map(arrays), arrays(&depth));
+    let lane = |a: &[[f32; 8]; 6], l: usize| a.map(|x| x[l]);
     for (l, t) in out.iter_mut().enumerate().take(n) {
         debug_assert!(v.projects >> l & 1 == 1, "a visible splat projects");
         *t = SplatTangents {
             mean2d: [lane(&mean2d[0], l), lane(&mean2d[1], l)],
             conic: [lane(&d_conic[0], l), lane(&d_conic[1], l), lane(&d_conic[2], l)],
             depth: lane(&depth, l),
-            color: color_tangents(gaussians, index[l], [dir[0][l], dir[1][l], dir[2][l]], dir_len[l], colors[l], view),
+            color: color_tangents(
+                gaussians,
+                index[l],
+                degree,
+                [dir[0][l], dir[1][l], dir[2][l]],
+                dir_len[l],
+                colors[l],
+                view,
+            ),
         };
     }
 }
@@ -736,38 +752,41 @@ mod tests {
         };
         let (g, camera) = wide_view_scene(11, &spec);
         let prepared = Prepared::new(&g);
-        let pose = Pose::new(
+        let turned = Pose::new(
             nalgebra::Rotation3::from_euler_angles(0.05, -0.1, 0.02).into_inner(),
             nalgebra::Vector3::new(0.05, -0.02, 0.1),
         )
         .unwrap();
         let settings = RenderSettings { sh_degree_limit: 2, ..Default::default() };
-        let (_, state) = render(&g, &camera, &pose, &settings);
-        let view = View::<f32>::new(&camera, &pose);
-        let visible: Vec<usize> = (0..g.len()).filter(|&i| state.splats[i].is_visible()).collect();
-        assert!(visible.len() > 1000, "the test needs visible splats: {}", visible.len());
-        let (mut clamped, mut dark) = (0, 0);
-        for &i in &visible {
-            let (_, it) = view_intermediates(&g, None, i, &view, &settings).unwrap();
-            clamped += usize::from(it.tan_inside != [true; 2]);
-            dark += usize::from(it.color_unclamped.iter().any(|&c| c <= 0.0));
-        }
-        assert!(clamped > 50 && dark > 50, "the test needs both clamps: {clamped} tangents, {dark} colours");
         let bits = |t: &SplatTangents| {
             let mut all: Vec<f32> = vec![];
             all.extend(t.mean2d.iter().flatten().chain(t.conic.iter().flatten()).copied());
             all.extend(t.depth.iter().chain(t.color.iter().flatten()).copied());
             all.into_iter().map(|v| v.to_bits()).collect::<Vec<u32>>()
         };
-        for prepared in [None, Some(&prepared)] {
-            // Groups of 8 and a short last one.
-            for group in visible[..visible.len() / 8 * 8 + 3].chunks(8) {
-                let index: [usize; 8] = std::array::from_fn(|l| group[l.min(group.len() - 1)]);
-                let mut fast = [SplatTangents::default(); 8];
-                gaussian_tangents_x8(&g, prepared, &index, group.len(), &view, &state, &mut fast);
-                for (l, &i) in group.iter().enumerate() {
-                    let plain = gaussian_tangents(&g, prepared, i, &view, &state);
-                    assert_eq!(bits(&fast[l]), bits(&plain), "Gaussian {i}");
+        // At the identity the scene's edge cases sit exactly on the clamp limits.
+        for pose in [Pose::identity(), turned] {
+            let (_, state) = render(&g, &camera, &pose, &settings);
+            let view = View::<f32>::new(&camera, &pose);
+            let visible: Vec<usize> = (0..g.len()).filter(|&i| state.splats[i].is_visible()).collect();
+            assert!(visible.len() > 1000, "the test needs visible splats: {}", visible.len());
+            let (mut clamped, mut dark) = (0, 0);
+            for &i in &visible {
+                let (_, it) = view_intermediates(&g, None, i, &view, &settings).unwrap();
+                clamped += usize::from(it.tan_inside != [true; 2]);
+                dark += usize::from(it.color_unclamped.iter().any(|&c| c <= 0.0));
+            }
+            assert!(clamped > 50 && dark > 50, "the test needs both clamps: {clamped} tangents, {dark} colours");
+            for prepared in [None, Some(&prepared)] {
+                // Groups of 8, the last one as long as it comes, and a short one of 3.
+                for group in visible.chunks(8).chain([&visible[..3]]) {
+                    let index: [usize; 8] = std::array::from_fn(|l| group[l.min(group.len() - 1)]);
+                    let mut fast = [SplatTangents::default(); 8];
+                    gaussian_tangents_x8(&g, prepared, &index, group.len(), &view, &state, &mut fast);
+                    for (l, &i) in group.iter().enumerate() {
+                        let plain = gaussian_tangents(&g, prepared, i, &view, &state);
+                        assert_eq!(bits(&fast[l]), bits(&plain), "Gaussian {i}");
+                    }
                 }
             }
         }

@@ -50,10 +50,31 @@ pub fn random_scene(seed: u64, spec: &SceneSpec, camera: &Camera, cam_from_world
 /// A 160×120 camera at the identity and `spec`'s Gaussians spread over a view three times wider than its own:
 /// many straddle the image border or lie outside it, and many of those inside project with their `x/z` or `y/z`
 /// clamped (the tests of the eight-lane projection paths against the scalar ones).
+///
+/// Hand-made edge cases follow the random Gaussians: a large one whose mean lies exactly on the clamp limit of
+/// `x/z` (and one on that of `y/z`), an axis-aligned one on the principal axis (exact zeros off the diagonals),
+/// one so large that its screen covariance overflows (culled by its determinant), and one at the camera centre.
 pub fn wide_view_scene(seed: u64, spec: &SceneSpec) -> (Gaussians, Camera) {
     let camera = Camera::new(200.0, 180.0, 80.0, 60.0, 160, 120).expect("a valid camera");
     let wide = Camera::new(200.0 / 3.0, 180.0 / 3.0, 80.0, 60.0, 160, 120).expect("a valid camera");
-    (random_scene(seed, spec, &wide, &Pose::identity()), camera)
+    let mut g = random_scene(seed, spec, &wide, &Pose::identity());
+    let view = crate::render::project::View::<f32>::new(&camera, &Pose::identity());
+    let k3 = 3 * num_sh_coeffs(spec.sh_degree);
+    let edge_cases: [([f32; 3], f32, [f32; 4]); 5] = [
+        ([view.lim_x.1, 0.0, 1.0], -0.5, [0.9, 0.1, -0.2, 0.3]),
+        ([0.0, -view.lim_y.0 * 2.0, 2.0], -0.5, [0.8, -0.3, 0.1, 0.2]),
+        ([0.0, 0.0, 2.0], -2.0, [1.0, 0.0, 0.0, 0.0]),
+        ([0.1, 0.0, 3.0], 30.0, [1.0, 0.0, 0.0, 0.0]),
+        ([0.0, 0.0, 0.0], -2.0, [1.0, 0.0, 0.0, 0.0]),
+    ];
+    for (mean, log_scale, quat) in edge_cases {
+        g.means.push(mean);
+        g.log_scales.push([log_scale, log_scale - 0.5, log_scale + 0.3]);
+        g.quats.push(quat);
+        g.raw_opacities.push(3.0);
+        g.sh.extend((0..k3).map(|k| if k < 3 { 0.5 } else { 0.1 }));
+    }
+    (g, camera)
 }
 
 /// The ranges of [`frustum_scene`]: depths 2–6, σ about 1–5 cm (a few pixels at VGA), opacities 0.12–0.95,

@@ -106,6 +106,16 @@ fn jacobians_match_finite_differences() {
 }
 
 #[test]
+fn jacobians_match_finite_differences_when_rendering_below_the_maps_sh_degree() {
+    // The colour's tangents must use the degree the render evaluates (`RenderSettings::sh_degree`), not the map's.
+    let camera = small_camera();
+    let pose = random_pose(6);
+    let g = fd_scene(6, 10, 3, &camera, &pose);
+    let settings = RenderSettings { background: [0.3, 0.6, 0.1], sh_degree_limit: 1, ..Default::default() };
+    check_against_fd("seed 6 degree 3 rendered at 1", &g, &camera, &pose, &settings);
+}
+
+#[test]
 fn jacobians_match_finite_differences_on_thin_room_gaussians() {
     let camera = Camera::new(40.0, 40.0, 20.0, 15.0, 40, 30).unwrap();
     let pose = random_pose(2);

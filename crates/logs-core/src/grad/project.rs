@@ -514,35 +514,39 @@ mod tests {
             sh_rest: 1.0,
         };
         let (g, camera) = wide_view_scene(5, &spec);
-        let pose = Pose::new(
+        let turned = Pose::new(
             nalgebra::Rotation3::from_euler_angles(-0.05, 0.1, 0.02).into_inner(),
             nalgebra::Vector3::new(-0.05, 0.03, 0.1),
         )
         .unwrap();
-        let settings = RenderSettings { sh_degree_limit: 2, ..Default::default() };
-        let (_, state) = render(&g, &camera, &pose, &settings);
-        let mut rng = Rng::new(3);
-        let n = camera.num_pixels();
-        let mut v_color: Vec<f32> = (0..3 * n).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
-        v_color[..3 * n / 4].fill(0.0);
-        let v_depth: Vec<f32> = (0..n).map(|p| if p < n / 4 { 0.0 } else { rng.uniform(-0.1, 0.1) as f32 }).collect();
-        let sg = rasterize_backward(
-            &state,
-            &ImageCotangents { v_color: &v_color, v_depth: Some(&v_depth), v_occupancy: None },
-        );
-        let kept = (0..g.len()).filter(|&i| has_backward(i, &state, &sg)).count();
-        let visible = state.splats.iter().filter(|s| s.is_visible()).count();
-        assert!(kept > 500 && kept < visible, "the test needs both kinds: {kept} of {visible} visible");
+        // At the identity the scene's edge cases sit exactly on the clamp limits.
+        for pose in [Pose::identity(), turned] {
+            let settings = RenderSettings { sh_degree_limit: 2, ..Default::default() };
+            let (_, state) = render(&g, &camera, &pose, &settings);
+            let mut rng = Rng::new(3);
+            let n = camera.num_pixels();
+            let mut v_color: Vec<f32> = (0..3 * n).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
+            v_color[..3 * n / 4].fill(0.0);
+            let v_depth: Vec<f32> =
+                (0..n).map(|p| if p < n / 4 { 0.0 } else { rng.uniform(-0.1, 0.1) as f32 }).collect();
+            let sg = rasterize_backward(
+                &state,
+                &ImageCotangents { v_color: &v_color, v_depth: Some(&v_depth), v_occupancy: None },
+            );
+            let kept = (0..g.len()).filter(|&i| has_backward(i, &state, &sg)).count();
+            let visible = state.splats.iter().filter(|s| s.is_visible()).count();
+            assert!(kept > 500 && kept < visible, "the test needs both kinds: {kept} of {visible} visible");
 
-        let (fast, fast_pose) = project_backward(&g, &state, &sg);
-        let (plain, plain_pose) = project_backward_scalar(&g, &state, &sg);
-        assert_eq!(fast_pose.map(f64::to_bits), plain_pose.map(f64::to_bits));
-        assert_eq!(project_backward_pose(&g, &state, &sg).map(f64::to_bits), plain_pose.map(f64::to_bits));
-        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<u32>>();
-        assert_eq!(bits(fast.v_means.as_flattened()), bits(plain.v_means.as_flattened()));
-        assert_eq!(bits(fast.v_log_scales.as_flattened()), bits(plain.v_log_scales.as_flattened()));
-        assert_eq!(bits(fast.v_quats.as_flattened()), bits(plain.v_quats.as_flattened()));
-        assert_eq!(bits(&fast.v_raw_opacities), bits(&plain.v_raw_opacities));
-        assert_eq!(bits(&fast.v_sh), bits(&plain.v_sh));
+            let (fast, fast_pose) = project_backward(&g, &state, &sg);
+            let (plain, plain_pose) = project_backward_scalar(&g, &state, &sg);
+            assert_eq!(fast_pose.map(f64::to_bits), plain_pose.map(f64::to_bits));
+            assert_eq!(project_backward_pose(&g, &state, &sg).map(f64::to_bits), plain_pose.map(f64::to_bits));
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<u32>>();
+            assert_eq!(bits(fast.v_means.as_flattened()), bits(plain.v_means.as_flattened()));
+            assert_eq!(bits(fast.v_log_scales.as_flattened()), bits(plain.v_log_scales.as_flattened()));
+            assert_eq!(bits(fast.v_quats.as_flattened()), bits(plain.v_quats.as_flattened()));
+            assert_eq!(bits(&fast.v_raw_opacities), bits(&plain.v_raw_opacities));
+            assert_eq!(bits(&fast.v_sh), bits(&plain.v_sh));
+        }
     }
 }

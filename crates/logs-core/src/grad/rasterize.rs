@@ -241,7 +241,8 @@ pub fn rasterize_backward(state: &RenderState, cot: &ImageCotangents) -> SplatGr
         v_color: vec![[0.0; 3]; n],
         v_depth: vec![0.0; n],
     };
-    let part = n.div_ceil(2 * rayon::current_num_threads()).max(1);
+    // Every task reads all the entries: a few tasks, not one per core on a large machine.
+    let part = n.div_ceil((2 * rayon::current_num_threads()).min(8)).max(1);
     grads
         .v_mean2d
         .par_chunks_mut(part)

@@ -184,7 +184,7 @@ pub(super) fn splats_x8(
 }
 
 /// [`super::project::local_covariance`] of eight Gaussians: `‖q‖`, `q̂ = q/‖q‖`, `R(q̂)`, the scales, `R S`
-/// and `Σ = (R S)(R S)ᵀ` (upper triangle), the exponentials per lane (they are libm's).
+/// and `Σ = (R S)(R S)ᵀ` (upper triangle), the exponentials per lane (the scalar path's own `f32::exp`).
 pub(crate) struct LocalFrameX8 {
     pub quat_norm: f32x8,
     pub quat: [f32x8; 4],

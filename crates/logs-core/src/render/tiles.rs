@@ -14,8 +14,8 @@
 //! Done as a radix sort of the visible splats by depth (stable, so ties keep index order); then, in parallel
 //! over chunks of that order, each splat tested against the tiles of its bounding box, its hits appended to
 //! the chunk's list for their tile row; then, in parallel over tile rows, the chunks' lists in chunk order
-//! counting-sorted into the tiles. Every pass reads its input in order (a test compares the result with the
-//! contract read plainly).
+//! counting-sorted into the tiles. After one gather of the splats in depth order, every pass reads its input
+//! in order (a test compares the result with the contract read plainly).
 
 use rayon::prelude::*;
 use wide::f32x8;
@@ -271,6 +271,7 @@ pub fn bin(splats: &[Splat], camera: &Camera) -> TileBins {
         })
         .collect();
 
+    drop(chunk_hits);
     let mut offsets = Vec::with_capacity(tiles_x as usize * tiles_y + 1);
     let mut base = 0;
     for (counts, len) in row_counts.iter().zip(&row_len) {
