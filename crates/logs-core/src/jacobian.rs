@@ -55,7 +55,7 @@ use wide::f32x8;
 use crate::fastmath::mul_add_x8 as fma;
 use crate::gaussians::Gaussians;
 use crate::render::project::{cov3d_x8, view_intermediates, Prepared, Splat, View, ALPHA_MAX, TILE};
-use crate::render::project_x8::{colors_x8, view_terms_x8};
+use crate::render::project_x8::{colors_x8, padded_group, view_terms_x8};
 use crate::render::rasterize::{alpha_terms_x8n, power_x8, splat_rows, take_batch, TILE_PIXELS, TILE_VECS};
 use crate::render::RenderState;
 use crate::sh;
@@ -293,18 +293,16 @@ struct PackedTangents {
 
 impl PackedTangents {
     fn new(gaussians: &Gaussians, prepared: Option<&Prepared>, state: &RenderState, used: &[bool]) -> Self {
-        let ids: Vec<u32> = (0..used.len() as u32).filter(|&i| used[i as usize]).collect();
+        let ids: Vec<usize> = (0..used.len()).filter(|&i| used[i]).collect();
         let mut slots = vec![u32::MAX; used.len()];
         for (k, &i) in ids.iter().enumerate() {
-            slots[i as usize] = k as u32;
+            slots[i] = k as u32;
         }
         let view = View::<f32>::new(&state.camera, &state.cam_from_world);
         let mut tangents = vec![SplatTangents::default(); ids.len()];
         tangents.par_chunks_mut(256).zip(ids.par_chunks(256)).for_each(|(out, ids)| {
             for (out, group) in out.chunks_mut(8).zip(ids.chunks(8)) {
-                // Lanes past the group's end repeat its last splat; their tangents are not written.
-                let index: [usize; 8] = std::array::from_fn(|l| group[l.min(group.len() - 1)] as usize);
-                gaussian_tangents_x8(gaussians, prepared, &index, group.len(), &view, state, out);
+                gaussian_tangents_x8(gaussians, prepared, &padded_group(group), group.len(), &view, state, out);
             }
         });
         Self { slots, tangents }
@@ -780,7 +778,7 @@ mod tests {
             for prepared in [None, Some(&prepared)] {
                 // Groups of 8, the last one as long as it comes, and a short one of 3.
                 for group in visible.chunks(8).chain([&visible[..3]]) {
-                    let index: [usize; 8] = std::array::from_fn(|l| group[l.min(group.len() - 1)]);
+                    let index = padded_group(group);
                     let mut fast = [SplatTangents::default(); 8];
                     gaussian_tangents_x8(&g, prepared, &index, group.len(), &view, &state, &mut fast);
                     for (l, &i) in group.iter().enumerate() {

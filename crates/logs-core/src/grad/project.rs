@@ -25,7 +25,7 @@ use crate::gaussians::Gaussians;
 #[cfg(test)]
 use crate::render::project::intermediates;
 use crate::render::project::{sigmoid, View};
-use crate::render::project_x8::{colors_x8, local_frame_x8, view_terms_x8};
+use crate::render::project_x8::{colors_x8, local_frame_x8, padded_group, view_terms_x8};
 use crate::render::RenderState;
 use crate::sh;
 
@@ -410,9 +410,7 @@ fn backward_chunk(
     }
     let mut pose = [0.0f64; 6];
     for group in kept[..num_kept].chunks(8) {
-        // Lanes past the group's end repeat its last Gaussian; their results are not used.
-        let index: [usize; 8] = std::array::from_fn(|l| group[l.min(group.len() - 1)]);
-        let lanes = gaussian_backward_x8(gaussians, &index, group.len(), view, state, sg, out.is_some());
+        let lanes = gaussian_backward_x8(gaussians, &padded_group(group), group.len(), view, state, sg, out.is_some());
         for (&i, lane) in group.iter().zip(&lanes) {
             for k in 0..6 {
                 pose[k] += lane.pose[k] as f64;

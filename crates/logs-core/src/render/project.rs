@@ -34,7 +34,7 @@ use crate::gaussians::{GaussianSet, Gaussians};
 use crate::se3::Pose;
 use crate::sh;
 
-use super::project_x8::{local_covariance_x8, splats_x8, Lanes};
+use super::project_x8::{local_covariance_x8, padded_group, splats_x8, Lanes};
 
 /// Rendering settings shared by all stages.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -566,20 +566,7 @@ pub(super) fn splat_of(
 
 /// Project all Gaussians in parallel. `[N]` splats, index-aligned with the Gaussians.
 pub fn project(gaussians: &Gaussians, camera: &Camera, cam_from_world: &Pose, settings: &RenderSettings) -> Vec<Splat> {
-    let view = View::<f32>::new(camera, cam_from_world);
-    let early = |i0: usize, n: usize, opacity: &mut [f32], level: &mut [f32]| {
-        // As `Prepared::new` and `surely_outside` compute them.
-        let mut var_max = [0.0f32; 8];
-        for l in 0..n {
-            opacity[l] = sigmoid(gaussians.raw_opacities[i0 + l]);
-            var_max[l] = largest_variance(gaussians.log_scales[i0 + l]);
-            level[l] = box_level(opacity[l]);
-        }
-        let lanes = |v: &[f32]| f32x8::from(std::array::from_fn::<f32, 8, _>(|l| if l < n { v[l] } else { 0.0 }));
-        let (opacity, level) = (lanes(opacity), lanes(level));
-        surely_outside_x8(gaussians, i0, opacity, f32x8::from(var_max), level, &view, camera, settings)
-    };
-    project_chunks(gaussians, early, |index| cov3d_x8(gaussians, None, index), &view, camera, settings)
+    project_chunks(gaussians, None, camera, cam_from_world, settings)
 }
 
 /// [`project`] with the view-independent part from `prepared` (made by [`Prepared::new`] for these Gaussians):
@@ -592,15 +579,7 @@ pub fn project_prepared(
     settings: &RenderSettings,
 ) -> Vec<Splat> {
     assert_eq!(prepared.len(), gaussians.len(), "Prepared made for another map");
-    let view = View::<f32>::new(camera, cam_from_world);
-    let early = |i0: usize, n: usize, opacity: &mut [f32], level: &mut [f32]| {
-        opacity.copy_from_slice(&prepared.opacity[i0..i0 + n]);
-        level.copy_from_slice(&prepared.level[i0..i0 + n]);
-        let lanes = |v: &[f32]| f32x8::from(std::array::from_fn::<f32, 8, _>(|l| if l < n { v[i0 + l] } else { 0.0 }));
-        let (opacity, var_max, level) = (lanes(&prepared.opacity), lanes(&prepared.var_max), lanes(&prepared.level));
-        surely_outside_x8(gaussians, i0, opacity, var_max, level, &view, camera, settings)
-    };
-    project_chunks(gaussians, early, |index| cov3d_x8(gaussians, Some(prepared), index), &view, camera, settings)
+    project_chunks(gaussians, Some(prepared), camera, cam_from_world, settings)
 }
 
 /// The world covariances (upper triangles) of Gaussians `index`, from `prepared` when given: those of
@@ -615,47 +594,78 @@ pub(crate) fn cov3d_x8(gaussians: &Gaussians, prepared: Option<&Prepared>, index
     }
 }
 
+/// The first `values.len()` (at most 8) lanes from `values`, the others 0.
+#[inline(always)]
+fn zero_padded(values: &[f32]) -> f32x8 {
+    f32x8::from(std::array::from_fn::<f32, 8, _>(|l| values.get(l).copied().unwrap_or(0.0)))
+}
+
 /// Gaussians per parallel task of the projection.
 const CHUNK: usize = 1024;
 
-/// The splats of all Gaussians, a chunk per task: the early test eight at a time (`early(i0, n, opacity,
-/// level)` answers the bits of `i0..i0 + n` and fills in their opacities and box levels), then the Gaussians
-/// it keeps, eight at a time through [`splats_x8`] with their world covariances from `cov3d(indices)`.
+/// The splats of all Gaussians, a chunk per task: the early test eight at a time, its inputs (opacity, largest
+/// variance, box level) from `prepared` or computed as [`Prepared::new`] computes them, then the Gaussians it
+/// keeps, eight at a time through [`splats_x8`] with their world covariances ([`cov3d_x8`]).
 fn project_chunks(
     gaussians: &Gaussians,
-    early: impl Fn(usize, usize, &mut [f32], &mut [f32]) -> u32 + Sync,
-    cov3d: impl Fn(&[usize; 8]) -> [f32x8; 6] + Sync,
-    view: &View<f32>,
+    prepared: Option<&Prepared>,
     camera: &Camera,
+    cam_from_world: &Pose,
     settings: &RenderSettings,
 ) -> Vec<Splat> {
+    let view = View::<f32>::new(camera, cam_from_world);
     let mut splats = vec![Splat::default(); gaussians.len()];
     splats.par_chunks_mut(CHUNK).enumerate().for_each(|(c, out)| {
-        let first = CHUNK * c;
-        let (mut opacity, mut level) = ([0.0f32; CHUNK], [0.0f32; CHUNK]);
+        let (first, len) = (CHUNK * c, out.len());
+        let (mut opacity, mut var_max, mut level) = ([0.0f32; CHUNK], [0.0f32; CHUNK], [0.0f32; CHUNK]);
+        match prepared {
+            Some(p) => {
+                opacity[..len].copy_from_slice(&p.opacity[first..first + len]);
+                var_max[..len].copy_from_slice(&p.var_max[first..first + len]);
+                level[..len].copy_from_slice(&p.level[first..first + len]);
+            }
+            None => {
+                for j in 0..len {
+                    opacity[j] = sigmoid(gaussians.raw_opacities[first + j]);
+                    var_max[j] = largest_variance(gaussians.log_scales[first + j]);
+                    level[j] = box_level(opacity[j]);
+                }
+            }
+        }
         // Most of a map fails the early test in any one view: the rest is packed so that all eight lanes work.
         let mut kept = [0usize; CHUNK];
         let mut num_kept = 0;
-        for i0 in (first..first + out.len()).step_by(8) {
-            let (j, n) = (i0 - first, (first + out.len() - i0).min(8));
-            let outside = early(i0, n, &mut opacity[j..j + n], &mut level[j..j + n]);
-            for l in 0..n {
-                if outside >> l & 1 == 0 {
-                    kept[num_kept] = i0 + l;
+        for j0 in (0..len).step_by(8) {
+            let lanes = j0..(j0 + 8).min(len);
+            let (o, v, l) = (&opacity[lanes.clone()], &var_max[lanes.clone()], &level[lanes.clone()]);
+            let outside = surely_outside_x8(
+                gaussians,
+                first + j0,
+                zero_padded(o),
+                zero_padded(v),
+                zero_padded(l),
+                &view,
+                camera,
+                settings,
+            );
+            for j in lanes {
+                if outside >> (j - j0) & 1 == 0 {
+                    kept[num_kept] = first + j;
                     num_kept += 1;
                 }
             }
         }
         for group in kept[..num_kept].chunks(8) {
-            // Lanes past the group's end repeat its last Gaussian; their splats are not written.
-            let index: [usize; 8] = std::array::from_fn(|l| group[l.min(group.len() - 1)]);
+            let index = padded_group(group);
             let lanes = Lanes {
                 index,
-                cov3d: cov3d(&index),
+                cov3d: cov3d_x8(gaussians, prepared, &index),
                 opacity: index.map(|i| opacity[i - first]),
                 level: index.map(|i| level[i - first]),
             };
-            splats_x8(gaussians, &lanes, group.len(), view, camera, settings, |l, splat| out[index[l] - first] = splat);
+            splats_x8(gaussians, &lanes, group.len(), &view, camera, settings, |l, splat| {
+                out[index[l] - first] = splat
+            });
         }
     });
     splats
@@ -716,9 +726,7 @@ mod tests {
             let view = View::<f32>::new(&camera, &pose);
             // Blocks of 8 from 0, and one starting 4 before the end, whose last 4 lanes lie past the map.
             for i0 in (0..g.len()).step_by(8).chain([g.len() - 4]) {
-                let n = (g.len() - i0).min(8);
-                let lanes =
-                    |v: &[f32]| f32x8::from(std::array::from_fn::<f32, 8, _>(|l| if l < n { v[i0 + l] } else { 0.0 }));
+                let lanes = |v: &[f32]| zero_padded(&v[i0..(i0 + 8).min(g.len())]);
                 let (opacity, var_max, level) =
                     (lanes(&prepared.opacity), lanes(&prepared.var_max), lanes(&prepared.level));
                 let bits = surely_outside_x8(&g, i0, opacity, var_max, level, &view, &camera, &settings);

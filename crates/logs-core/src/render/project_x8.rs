@@ -25,6 +25,13 @@ pub(super) struct Lanes {
     pub level: [f32; 8],
 }
 
+/// Eight lanes for the Gaussians of `group` (1 to 8 of them): lanes past its end repeat its last Gaussian, so
+/// that every lane computes on real data; their results are not used.
+#[inline(always)]
+pub(crate) fn padded_group(group: &[usize]) -> [usize; 8] {
+    std::array::from_fn(|l| group[l.min(group.len() - 1)])
+}
+
 #[inline(always)]
 fn lanes(f: impl Fn(usize) -> f32) -> f32x8 {
     f32x8::from(std::array::from_fn::<f32, 8, _>(f))
