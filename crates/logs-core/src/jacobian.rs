@@ -55,7 +55,7 @@ use wide::f32x8;
 use crate::fastmath::mul_add_x8 as fma;
 use crate::gaussians::Gaussians;
 use crate::render::project::{cov3d_x8, view_intermediates, Prepared, Splat, View, ALPHA_MAX, TILE};
-use crate::render::project_x8::{colors_x8, padded_group, view_terms_x8};
+use crate::render::project_x8::{colors_x8, cross, mat_mul, padded_group, transposed, view_terms_x8};
 use crate::render::rasterize::{alpha_terms_x8n, power_x8, splat_rows, take_batch, TILE_PIXELS, TILE_VECS};
 use crate::render::RenderState;
 use crate::sh;
@@ -199,18 +199,7 @@ fn gaussian_tangents_x8(
     let z2 = z * z;
     let [tx, ty] = v.tan_clamped;
     let (sigma, jac, conic) = (&v.cov_cam, &v.jac, &v.conic);
-    let cross = |a: [f32x8; 3], b: [f32x8; 3]| {
-        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-    };
-    // Σ Jᵀ, and `A·(Σ Jᵀ)` of a 2×3 `A`.
-    let sigma_jt: [[f32x8; 2]; 3] = std::array::from_fn(|i| {
-        std::array::from_fn(|k| sigma[i][0] * jac[k][0] + sigma[i][1] * jac[k][1] + sigma[i][2] * jac[k][2])
-    });
-    let times_sigma_jt = |a: &[[f32x8; 3]; 2]| -> [[f32x8; 2]; 2] {
-        std::array::from_fn(|i| {
-            std::array::from_fn(|k| a[i][0] * sigma_jt[0][k] + a[i][1] * sigma_jt[1][k] + a[i][2] * sigma_jt[2][k])
-        })
-    };
+    let sigma_jt = mat_mul(sigma, &transposed(jac));
     let (mut mean2d, mut d_conic, mut depth) = ([[zero; 6]; 2], [[zero; 6]; 3], [zero; 6]);
     for m in 0..6 {
         let e: [f32x8; 3] = std::array::from_fn(|r| if r == m % 3 { one } else { zero });
@@ -224,9 +213,9 @@ fn gaussian_tangents_x8(
             [s(-view.fx) * dp[2] / z2, zero, s(-view.fx) * (dtx / z - tx * dp[2] / z2)],
             [zero, s(-view.fy) * dp[2] / z2, s(-view.fy) * (dty / z - ty * dp[2] / z2)],
         ];
-        let mut half = times_sigma_jt(&d_jac);
+        let mut half = mat_mul(&d_jac, &sigma_jt);
         if m >= 3 {
-            let more = times_sigma_jt(&[cross(jac[0], e), cross(jac[1], e)]);
+            let more = mat_mul(&[cross(jac[0], e), cross(jac[1], e)], &sigma_jt);
             for (row, more_row) in half.iter_mut().zip(&more) {
                 for (h, &extra) in row.iter_mut().zip(more_row) {
                     *h += extra;
@@ -234,12 +223,10 @@ fn gaussian_tangents_x8(
             }
         }
         let d_cov2d: [[f32x8; 2]; 2] = std::array::from_fn(|i| std::array::from_fn(|k| half[i][k] + half[k][i]));
-        let cd: [[f32x8; 2]; 2] =
-            std::array::from_fn(|i| std::array::from_fn(|k| conic[i][0] * d_cov2d[0][k] + conic[i][1] * d_cov2d[1][k]));
-        let cdc = |i: usize, k: usize| cd[i][0] * conic[0][k] + cd[i][1] * conic[1][k];
-        d_conic[0][m] = -cdc(0, 0);
-        d_conic[1][m] = -cdc(0, 1);
-        d_conic[2][m] = -cdc(1, 1);
+        let cdc = mat_mul(&mat_mul(conic, &d_cov2d), conic);
+        d_conic[0][m] = -cdc[0][0];
+        d_conic[1][m] = -cdc[0][1];
+        d_conic[2][m] = -cdc[1][1];
     }
     let colors = colors_x8(gaussians, index, n, v.dir, &state.settings);
     let degree = state.settings.sh_degree(gaussians.sh_degree);

@@ -25,7 +25,9 @@ use crate::gaussians::Gaussians;
 #[cfg(test)]
 use crate::render::project::intermediates;
 use crate::render::project::{sigmoid, View};
-use crate::render::project_x8::{colors_x8, local_frame_x8, padded_group, view_terms_x8};
+use crate::render::project_x8::{
+    colors_x8, cross, local_frame_x8, mat_mul, mat_vec, padded_group, splat_matrix, transposed, view_terms_x8,
+};
 use crate::render::RenderState;
 use crate::sh;
 
@@ -277,26 +279,11 @@ fn gaussian_backward_x8(
     // Conic → 2-D covariance → (Jacobian, camera covariance), as 2×2 / 2×3 / 3×3 products.
     let half_b = s(0.5) * v_conic[1];
     let g = [[v_conic[0], half_b], [half_b, v_conic[2]]];
-    let mul22 = |a: &[[f32x8; 2]; 2], b: &[[f32x8; 2]; 2]| -> [[f32x8; 2]; 2] {
-        std::array::from_fn(|i| std::array::from_fn(|k| a[i][0] * b[0][k] + a[i][1] * b[1][k]))
-    };
-    let mul33 = |a: &[[f32x8; 3]; 3], b: &[[f32x8; 3]; 3]| -> [[f32x8; 3]; 3] {
-        std::array::from_fn(|i| std::array::from_fn(|j| a[i][0] * b[0][j] + a[i][1] * b[1][j] + a[i][2] * b[2][j]))
-    };
-    let v_cov2d = mul22(&mul22(&v.conic, &g), &v.conic).map(|row| row.map(|e| -e));
+    let v_cov2d = mat_mul(&mat_mul(&v.conic, &g), &v.conic).map(|row| row.map(|e| -e));
     let two_v = v_cov2d.map(|row| row.map(|e| s(2.0) * e));
     let (jac, cov_cam) = (&v.jac, &v.cov_cam);
-    let two_v_jac: [[f32x8; 3]; 2] =
-        std::array::from_fn(|i| std::array::from_fn(|j| two_v[i][0] * jac[0][j] + two_v[i][1] * jac[1][j]));
-    let v_jac: [[f32x8; 3]; 2] = std::array::from_fn(|i| {
-        std::array::from_fn(|j| {
-            two_v_jac[i][0] * cov_cam[0][j] + two_v_jac[i][1] * cov_cam[1][j] + two_v_jac[i][2] * cov_cam[2][j]
-        })
-    });
-    let jt_v: [[f32x8; 2]; 3] =
-        std::array::from_fn(|i| std::array::from_fn(|j| jac[0][i] * v_cov2d[0][j] + jac[1][i] * v_cov2d[1][j]));
-    let v_cov_cam: [[f32x8; 3]; 3] =
-        std::array::from_fn(|i| std::array::from_fn(|k| jt_v[i][0] * jac[0][k] + jt_v[i][1] * jac[1][k]));
+    let v_jac = mat_mul(&mat_mul(&two_v, jac), cov_cam);
+    let v_cov_cam = mat_mul(&mat_mul(&transposed(jac), &v_cov2d), jac);
 
     // Jacobian → camera-space mean (J00 = fx/z, J02 = −fx·rx/z, J11 = fy/z, J12 = −fy·ry/z).
     let [rx, ry] = v.tan_clamped;
@@ -311,21 +298,19 @@ fn gaussian_backward_x8(
     (v_p[1], v_p[2]) = (inside_y.select(y_in, v_p[1]), inside_y.select(z_in, z_out));
 
     // Pose: translation and rotation through p, the covariance, and the camera centre.
-    let w = |r: usize, c: usize| s(view.rotation[(r, c)]);
-    let (vs, sv) = (mul33(&v_cov_cam, cov_cam), mul33(cov_cam, &v_cov_cam));
+    let (w, wt) = (splat_matrix(&view.rotation), splat_matrix(&view.rotation.transpose()));
+    let (vs, sv) = (mat_mul(&v_cov_cam, cov_cam), mat_mul(cov_cam, &v_cov_cam));
     let a = |i: usize, j: usize| vs[i][j] - sv[i][j];
     let v_phi_cov = [a(2, 1) - a(1, 2), a(0, 2) - a(2, 0), a(1, 0) - a(0, 1)];
-    let p = v.p_cam;
-    let cross = [p[1] * v_p[2] - p[2] * v_p[1], p[2] * v_p[0] - p[0] * v_p[2], p[0] * v_p[1] - p[1] * v_p[0]];
-    let w_offset: [f32x8; 3] =
-        std::array::from_fn(|r| w(r, 0) * v_offset[0] + w(r, 1) * v_offset[1] + w(r, 2) * v_offset[2]);
+    let p_cross_v = cross(v.p_cam, v_p);
+    let w_offset = mat_vec(&w, &v_offset);
     let pose: [[f32; 8]; 6] = [
         (v_p[0] + w_offset[0]).to_array(),
         (v_p[1] + w_offset[1]).to_array(),
         (v_p[2] + w_offset[2]).to_array(),
-        (cross[0] + v_phi_cov[0]).to_array(),
-        (cross[1] + v_phi_cov[1]).to_array(),
-        (cross[2] + v_phi_cov[2]).to_array(),
+        (p_cross_v[0] + v_phi_cov[0]).to_array(),
+        (p_cross_v[1] + v_phi_cov[1]).to_array(),
+        (p_cross_v[2] + v_phi_cov[2]).to_array(),
     ];
     for (l, lane) in out.iter_mut().enumerate().take(n) {
         lane.pose = std::array::from_fn(|k| pose[k][l]);
@@ -334,16 +319,11 @@ fn gaussian_backward_x8(
         return out;
     }
 
-    let wt_vp: [f32x8; 3] = std::array::from_fn(|r| w(0, r) * v_p[0] + w(1, r) * v_p[1] + w(2, r) * v_p[2]);
+    let wt_vp = mat_vec(&wt, &v_p);
     let v_mean: [[f32; 8]; 3] = std::array::from_fn(|k| (wt_vp[k] + v_offset[k]).to_array());
     // Camera covariance → world covariance → (rotation, scales) → (quaternion, log-scales).
-    let wt_vc: [[f32x8; 3]; 3] = std::array::from_fn(|i| {
-        std::array::from_fn(|j| w(0, i) * v_cov_cam[0][j] + w(1, i) * v_cov_cam[1][j] + w(2, i) * v_cov_cam[2][j])
-    });
-    let v_cov3d: [[f32x8; 3]; 3] = std::array::from_fn(|i| {
-        std::array::from_fn(|j| wt_vc[i][0] * w(0, j) + wt_vc[i][1] * w(1, j) + wt_vc[i][2] * w(2, j))
-    });
-    let v_m = mul33(&v_cov3d.map(|row| row.map(|e| s(2.0) * e)), &frame.rot_scale);
+    let v_cov3d = mat_mul(&mat_mul(&wt, &v_cov_cam), &w);
+    let v_m = mat_mul(&v_cov3d.map(|row| row.map(|e| s(2.0) * e)), &frame.rot_scale);
     let rot = &frame.rot;
     let mut v_log_scale = [[0.0f32; 8]; 3];
     let mut v_rot = [[[0.0f32; 8]; 3]; 3];

@@ -34,7 +34,7 @@ use crate::gaussians::{GaussianSet, Gaussians};
 use crate::se3::Pose;
 use crate::sh;
 
-use super::project_x8::{local_covariance_x8, padded_group, splats_x8, Lanes};
+use super::project_x8::{local_covariance_x8, mat_vec, padded_group, splat_matrix, splats_x8, Lanes};
 
 /// Rendering settings shared by all stages.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -431,12 +431,9 @@ fn surely_outside_x8(
     let m: [f32x8; 3] = std::array::from_fn(|k| {
         f32x8::from(std::array::from_fn::<f32, 8, _>(|l| if l < n { gaussians.means[i0 + l][k] } else { 0.0 }))
     });
-    // `camera_space_mean`'s `W·μ + t`, in its order: the columns of `W` scaled and summed, then `t`.
-    let r = &view.rotation;
-    let p: [f32x8; 3] = std::array::from_fn(|row| {
-        let w = |col: usize| f32x8::splat(r[(row, col)]);
-        w(0) * m[0] + w(1) * m[1] + w(2) * m[2] + f32x8::splat(view.translation[row])
-    });
+    // `camera_space_mean`'s `W·μ + t`, in its order.
+    let w_m = mat_vec(&splat_matrix(&view.rotation), &m);
+    let p: [f32x8; 3] = std::array::from_fn(|row| w_m[row] + f32x8::splat(view.translation[row]));
     let z = p[2];
     let culled = z.simd_lt(f32x8::splat(settings.near))
         | z.simd_gt(f32x8::splat(settings.far))

@@ -7,7 +7,7 @@
 //! up, the products with the pinhole Jacobian's zero entries too, and a norm is `√((x² + y²) + z²)`. There is
 //! no fused multiply-add and no reordering, so the eight lanes are eight scalar projections.
 
-use nalgebra::Matrix2;
+use nalgebra::{Matrix2, Matrix3};
 use wide::f32x8;
 
 use super::project::{splat_of, RenderSettings, Splat, View, COV2D_DILATION};
@@ -23,6 +23,47 @@ pub(super) struct Lanes {
     pub cov3d: [f32x8; 6],
     pub opacity: [f32; 8],
     pub level: [f32; 8],
+}
+
+/// Small matrices of eight lanes, row-major.
+pub(crate) type Mat<const R: usize, const C: usize> = [[f32x8; C]; R];
+
+/// `A·B` in nalgebra's order: each entry `Σ_k A[i][k]·B[k][j]` summed from `k = 0` up, every product made.
+#[inline(always)]
+pub(crate) fn mat_mul<const R: usize, const K: usize, const C: usize>(a: &Mat<R, K>, b: &Mat<K, C>) -> Mat<R, C> {
+    std::array::from_fn(|i| {
+        std::array::from_fn(|j| {
+            let mut sum = a[i][0] * b[0][j];
+            for k in 1..K {
+                sum += a[i][k] * b[k][j];
+            }
+            sum
+        })
+    })
+}
+
+/// `Aᵀ`.
+#[inline(always)]
+pub(crate) fn transposed<const R: usize, const C: usize>(a: &Mat<R, C>) -> Mat<C, R> {
+    std::array::from_fn(|i| std::array::from_fn(|j| a[j][i]))
+}
+
+/// A 3×3 matrix of one view, the same in every lane.
+#[inline(always)]
+pub(crate) fn splat_matrix(m: &Matrix3<f32>) -> Mat<3, 3> {
+    std::array::from_fn(|i| std::array::from_fn(|j| f32x8::splat(m[(i, j)])))
+}
+
+/// `A·v` in nalgebra's order (as [`mat_mul`]).
+#[inline(always)]
+pub(crate) fn mat_vec(a: &Mat<3, 3>, v: &[f32x8; 3]) -> [f32x8; 3] {
+    std::array::from_fn(|i| a[i][0] * v[0] + a[i][1] * v[1] + a[i][2] * v[2])
+}
+
+/// `a × b` as nalgebra's `Vector3::cross`.
+#[inline(always)]
+pub(crate) fn cross(a: [f32x8; 3], b: [f32x8; 3]) -> [f32x8; 3] {
+    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 }
 
 /// Eight lanes for the Gaussians of `group` (1 to 8 of them): lanes past its end repeat its last Gaussian, so
@@ -68,10 +109,9 @@ pub(crate) fn view_terms_x8(
     let s = f32x8::splat;
     let m: [f32x8; 3] = std::array::from_fn(|k| lanes(|l| gaussians.means[index[l]][k]));
     // `camera_space_mean`: `W·μ + t`.
-    let r = &view.rotation;
-    let p: [f32x8; 3] = std::array::from_fn(|row| {
-        s(r[(row, 0)]) * m[0] + s(r[(row, 1)]) * m[1] + s(r[(row, 2)]) * m[2] + s(view.translation[row])
-    });
+    let w = splat_matrix(&view.rotation);
+    let w_m = mat_vec(&w, &m);
+    let p: [f32x8; 3] = std::array::from_fn(|row| w_m[row] + s(view.translation[row]));
     let z = p[2];
     // `view_terms`' clamp: below the lower limit, the lower limit; else above the upper one, the upper one.
     let clamp = |t: f32x8, lim: (f32, f32)| {
@@ -82,24 +122,11 @@ pub(crate) fn view_terms_x8(
     let (ty, in_y) = clamp(p[1] / z, view.lim_y);
     let zero = f32x8::ZERO;
     let jac = [[s(view.fx) / z, zero, s(-view.fx) * tx / z], [zero, s(view.fy) / z, s(-view.fy) * ty / z]];
-    let c = |i: usize, j: usize| {
-        const UPPER: [[usize; 3]; 3] = [[0, 1, 2], [1, 3, 4], [2, 4, 5]];
-        cov3d[UPPER[i][j]]
-    };
-    // `Σ_cam = (W·Σ)·Wᵀ`.
-    let wc: [[f32x8; 3]; 3] = std::array::from_fn(|i| {
-        std::array::from_fn(|j| s(r[(i, 0)]) * c(0, j) + s(r[(i, 1)]) * c(1, j) + s(r[(i, 2)]) * c(2, j))
-    });
-    let cov_cam: [[f32x8; 3]; 3] = std::array::from_fn(|i| {
-        std::array::from_fn(|j| wc[i][0] * s(r[(j, 0)]) + wc[i][1] * s(r[(j, 1)]) + wc[i][2] * s(r[(j, 2)]))
-    });
-    // `Σ' = (J·Σ_cam)·Jᵀ + 0.3·I`.
-    let jc: [[f32x8; 3]; 2] = std::array::from_fn(|i| {
-        std::array::from_fn(|j| jac[i][0] * cov_cam[0][j] + jac[i][1] * cov_cam[1][j] + jac[i][2] * cov_cam[2][j])
-    });
-    let mut cov2d: [[f32x8; 2]; 2] = std::array::from_fn(|i| {
-        std::array::from_fn(|k| jc[i][0] * jac[k][0] + jc[i][1] * jac[k][1] + jc[i][2] * jac[k][2])
-    });
+    const UPPER: [[usize; 3]; 3] = [[0, 1, 2], [1, 3, 4], [2, 4, 5]];
+    let sigma: Mat<3, 3> = UPPER.map(|row| row.map(|k| cov3d[k]));
+    // `Σ_cam = (W·Σ)·Wᵀ`, `Σ' = (J·Σ_cam)·Jᵀ + 0.3·I`.
+    let cov_cam = mat_mul(&mat_mul(&w, &sigma), &transposed(&w));
+    let mut cov2d = mat_mul(&mat_mul(&jac, &cov_cam), &transposed(&jac));
     let dilation = s(COV2D_DILATION as f32);
     cov2d[0][0] += dilation;
     cov2d[1][1] += dilation;
@@ -218,9 +245,7 @@ pub(crate) fn local_frame_x8(gaussians: &Gaussians, index: &[usize; 8]) -> Local
     // `R·diag(s)` as a matrix product, its zero entries included, then `(R S)(R S)ᵀ`.
     let zero = f32x8::ZERO;
     let diag = |k: usize, j: usize| if k == j { scales[j] } else { zero };
-    let rs: [[f32x8; 3]; 3] = std::array::from_fn(|i| {
-        std::array::from_fn(|j| rot[i][0] * diag(0, j) + rot[i][1] * diag(1, j) + rot[i][2] * diag(2, j))
-    });
+    let rs = mat_mul(&rot, &std::array::from_fn(|k| std::array::from_fn(|j| diag(k, j))));
     let cov = |i: usize, j: usize| rs[i][0] * rs[j][0] + rs[i][1] * rs[j][1] + rs[i][2] * rs[j][2];
     let cov3d = [cov(0, 0), cov(0, 1), cov(0, 2), cov(1, 1), cov(1, 2), cov(2, 2)];
     LocalFrameX8 { quat_norm, quat, rot, scales, rot_scale: rs, cov3d }
