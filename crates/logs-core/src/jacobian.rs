@@ -56,7 +56,10 @@ use crate::fastmath::mul_add_x8 as fma;
 use crate::gaussians::Gaussians;
 use crate::render::project::{cov3d_x8, view_intermediates, Prepared, Splat, View, ALPHA_MAX, TILE};
 use crate::render::project_x8::{colors_x8, cross, mat_mul, padded_group, transposed, view_terms_x8};
-use crate::render::rasterize::{alpha_terms_x8n, power_x8, splat_rows, take_batch, TILE_PIXELS, TILE_VECS};
+use crate::render::rasterize::{
+    alpha_terms_x8n, exponent_coefs, exponent_x8, splat_rows, take_batch, transmittance_after_x8, TILE_PIXELS,
+    TILE_VECS,
+};
 use crate::render::RenderState;
 use crate::sh;
 use crate::{input_error, Result};
@@ -501,6 +504,7 @@ fn tile_jacobians<const DEPTH: bool>(
             let (cx0, cx1) = (s.mean2d[0] - s.extent[0], s.mean2d[0] + s.extent[0]);
             let [mx, my] = s.mean2d;
             let [ca, cb, cc] = s.conic.map(f32x8::splat);
+            let coefs = exponent_coefs(s.conic);
             let col = s.color.map(f32x8::splat);
             let z = f32x8::splat(s.depth);
             let d_mx = st.mean2d[0].map(f32x8::splat);
@@ -534,7 +538,7 @@ fn tile_jacobians<const DEPTH: bool>(
                 let offsets =
                     batch.map(|k| (xs[k] - f32x8::splat(mx), (rows_of[k] + f32x8::splat(y0)) - f32x8::splat(my)));
                 let [_, raws, alphas, counts] =
-                    alpha_terms_x8n(offsets.map(|(dx, dy)| power_x8(s.conic, dx, dy)), [s.opacity; JBATCH]);
+                    alpha_terms_x8n(offsets.map(|(dx, dy)| exponent_x8(coefs, dx, dy)), [s.opacity; JBATCH]);
                 for b in 0..taken {
                     let k = batch[b];
                     let (dx, dy) = offsets[b];
@@ -572,7 +576,9 @@ fn tile_jacobians<const DEPTH: bool>(
                         // dT_{i+1} = dT_i (1 − α) − T dα = dT_i − u.
                         a.dt[m] -= u;
                     }
-                    a.t = ok.select(tk * (f32x8::ONE - alpha), tk);
+                    // `T·(1 − 0) = T` where the entry does not count: a select with the old value would become a
+                    // masked store, slow on AMD's Zen.
+                    a.t = transmittance_after_x8(tk, alpha & ok);
                 }
             }
         }

@@ -17,15 +17,18 @@
 //! Layout for speed: tiles run in parallel; in a tile, entries are walked back to front, each over the
 //! eight-pixel vectors of its row-segment mask that composited it (lanes up to each pixel's `n_contrib`),
 //! with per-pixel state (`T`, `Q`) in the tile's vectors and the entry's sums in registers; the α of eight
-//! vectors are computed together first (as in the forward pass), then each vector's update in order.
+//! vectors are computed together first (as in the forward pass, with its functions, so with its bits), then
+//! each vector's update in order; the splat of the entry [`PREFETCH`] places ahead is prefetched.
 //! Per-entry sums go to a buffer aligned with the tile lists and are then added per splat in tile order, in
 //! parallel over ranges of splats (each task streaming through all entries for its own), so the result does
 //! not depend on the thread count.
 
 use rayon::prelude::*;
 
-use crate::render::project::{ALPHA_MAX, TILE};
-use crate::render::rasterize::{alpha_terms_x8n, power_x8, take_batch, tile_columns, vector_row_half, TILE_VECS};
+use crate::render::project::{Splat, ALPHA_MAX, TILE};
+use crate::render::rasterize::{
+    alpha_terms_x8n, exponent_coefs, exponent_x8, take_batch, tile_columns, vector_row_half, TILE_VECS,
+};
 use crate::render::RenderState;
 use wide::f32x8;
 
@@ -33,6 +36,10 @@ use wide::f32x8;
 const BATCH: usize = 8;
 
 const TS: usize = TILE as usize;
+/// Entries ahead (in the walk's order) whose splat is prefetched: each entry's splat is a cache miss (the
+/// list is in depth order, scattered over the splats), and the work of one entry is too long for the CPU to
+/// reach the next one's load by itself (1.1× on the frustum scene).
+const PREFETCH: usize = 8;
 
 /// Image cotangents: `v_color [H, W, 3]`, `v_depth [H, W]`, `v_occupancy [H, W]`; `None` means zero.
 #[derive(Clone, Copy, Debug)]
@@ -131,6 +138,13 @@ fn backward_tile<const DEPTH: bool, const OCCUPANCY: bool>(
             active |= 1 << by_last[next].1;
             next += 1;
         }
+        #[cfg(target_arch = "x86_64")]
+        if j >= PREFETCH {
+            let ahead: *const Splat = &state.splats[ids[j - PREFETCH] as usize];
+            // SAFETY: a prefetch only hints the cache; the pointer is to a live element (the splats are 64
+            // bytes, so one line holds the parameters the entry reads).
+            unsafe { std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(ahead.cast()) };
+        }
         let mut todo = (masks[j] & active) as u64;
         if todo == 0 {
             out[j] = [0.0; 10];
@@ -138,6 +152,7 @@ fn backward_tile<const DEPTH: bool, const OCCUPANCY: bool>(
         }
         let s = &state.splats[ids[j] as usize];
         let [mx, my] = s.mean2d;
+        let coefs = exponent_coefs(s.conic);
         let c = [s.color[0], s.color[1], s.color[2], s.depth].map(f32x8::splat);
         let entry = f32x8::splat(j as f32);
         // Lane-wise sums, reduced in a fixed order at the end: the moments Σe, Σe·dx, Σe·dy, Σe·dx², Σe·dx·dy,
@@ -152,7 +167,7 @@ fn backward_tile<const DEPTH: bool, const OCCUPANCY: bool>(
                 (xs[h] - f32x8::splat(mx), f32x8::splat(row_y[r] - my))
             });
             let [gs, raws, alphas, counts] =
-                alpha_terms_x8n(offsets.map(|(dx, dy)| power_x8(s.conic, dx, dy)), [s.opacity; BATCH]);
+                alpha_terms_x8n(offsets.map(|(dx, dy)| exponent_x8(coefs, dx, dy)), [s.opacity; BATCH]);
             for b in 0..taken {
                 let k = batch[b];
                 let (dx, dy) = offsets[b];
@@ -186,8 +201,10 @@ fn backward_tile<const DEPTH: bool, const OCCUPANCY: bool>(
                 if DEPTH {
                     sum[9] = mw.mul_add(v[3][k], sum[9]);
                 }
-                q_state[k] = ok.select(w.mul_add(dot, q), q);
-                t_state[k] = ok.select(t_here, t_state[k]);
+                // Written as arithmetic, not as selects with the old values (`0·dot + q = q`, `T·1 = T`): LLVM
+                // turns such a select into a masked store, which is microcoded and slow on AMD's Zen.
+                q_state[k] = mw.mul_add(dot, q);
+                t_state[k] *= ok.select(inv, f32x8::ONE);
             }
         }
         let m = sum.map(|lanes| lanes.reduce_add());

@@ -7,15 +7,22 @@
 //! (not normalised), occupancy `1 − T_final`, and for the backward pass `T_final` and `n_contrib` — the
 //! number of list entries up to and including the last one that contributed.
 //!
+//! Arithmetic: `power·log₂e` is evaluated as `(A dx + B dy)·dx + C dy·dy` from the conic pre-scaled by `log₂ e`
+//! ([`exponent_coefs`]) and `exp(power)` as `2^(power·log₂e)` ([`crate::fastmath::exp2_neg`]), with fused
+//! multiply-adds where the build has FMA; `T ← T·(1 − α)`, the sums `c·α·T` as fused multiply-adds. The
+//! backward pass and the Jacobians evaluate α with the same functions, so all passes see the same bits.
+//!
 //! Layout for speed: a tile is 256 pixels held as 32 eight-lane vectors (`wide::f32x8`, vector `v` = row
 //! `v % 16`, columns `8·(v / 16)..+8`). The list is taken [`CHUNK`] entries at a time (their parameters
 //! gathered as structure-of-arrays); each vector still compositing then walks, front to back with its state
 //! in registers, the chunk's entries whose row-segment mask ([`TileBins::masks`]) reaches it, branch-free
 //! over its lanes, and drops out for good once its last lane stopped. It takes those entries eight at a time
-//! and computes their α first, the eight exponentials interleaved, then composites them in order: one α is a
-//! chain of about 20 dependent operations, which the CPU cannot overlap on its own (1.25× on the frustum
-//! scene). Segments outside an entry's mask cannot reach α ≥ 1/255, so skipping them changes nothing: every
-//! pixel sees exactly the operations of the plain per-pixel loop above, in the same order.
+//! and computes their α first, the eight exponentials interleaved (one α is a chain of a dozen dependent
+//! operations, which the CPU cannot overlap on its own), then the transmittance after each of them (one
+//! multiply per entry on the dependency chain), then the stop tests and the sums, which no longer wait on
+//! each other (together 1.7× on the frustum scene against compositing entry by entry). Segments outside an
+//! entry's mask cannot reach α ≥ 1/255, so skipping them changes nothing: every pixel sees exactly the
+//! operations of the plain per-pixel loop above, in the same order (a test compares the two bit for bit).
 //! Tile rows are rendered in parallel; every pixel is written by exactly one task.
 //!
 //! [`rasterize_only`] renders the pixels of a mask and leaves the others unrendered (as if no splat reached
@@ -28,7 +35,7 @@ use rayon::prelude::*;
 use super::project::{Splat, ALPHA_MAX, ALPHA_MIN, TILE, T_MIN};
 use super::tiles::TileBins;
 use crate::camera::Camera;
-use crate::fastmath::{exp_neg, exp_neg_x8n};
+use crate::fastmath::{exp2_neg, exp2_neg_x8n, mul_add, mul_add_x8};
 use wide::{f32x8, u32x8};
 
 pub(crate) const TILE_PIXELS: usize = (TILE * TILE) as usize;
@@ -73,24 +80,43 @@ pub(crate) fn splat_rows(s: &Splat, ty: u32) -> (usize, usize) {
     }
 }
 
-/// `power = −½ dᵀ conic d` on 8 lanes (the one expression every pass uses, so all see the same bits).
+/// The coefficients of `power·log₂e = A dx² + B dx dy + C dy²` for the conic `(a, b, c)` of
+/// `power = −½(a dx² + c dy²) − b dx dy`: `(A, B, C) = (−½a, −b, −½c)·log₂e`. Every pass takes α as
+/// `opacity·2^(power·log₂e)` ([`exponent_x8`], [`alpha_terms_x8n`]), so all see the same bits.
 #[inline(always)]
-pub(crate) fn power_x8(conic: [f32; 3], dx: f32x8, dy: f32x8) -> f32x8 {
-    let [a, b, c] = conic.map(f32x8::splat);
-    f32x8::splat(-0.5) * (a * dx * dx + c * dy * dy) - b * dx * dy
+pub(crate) fn exponent_coefs(conic: [f32; 3]) -> [f32; 3] {
+    const HALF_LOG2_E: f32 = 0.5 * std::f32::consts::LOG2_E;
+    let [a, b, c] = conic;
+    [-HALF_LOG2_E * a, -std::f32::consts::LOG2_E * b, -HALF_LOG2_E * c]
 }
 
-/// The per-lane terms of `N` (power, opacity) pairs: `G = exp(power)`, the raw `opacity·G`, the clamped α,
-/// and the mask of lanes where it counts (`power ≤ 0` and `α ≥ 1/255`). The `N` exponentials are interleaved
-/// ([`exp_neg_x8n`]): each is a chain of about 20 dependent operations, and the CPU does not look far enough
-/// ahead to overlap them one at a time. Lane for lane the operations of [`splat_alpha`].
+/// `power·log₂e` on 8 lanes, from [`exponent_coefs`]: `(A dx + B dy)·dx + C dy·dy` in two fused
+/// multiply-adds where the build has FMA ([`mul_add_x8`]).
 #[inline(always)]
-pub(crate) fn alpha_terms_x8n<const N: usize>(power: [f32x8; N], opacity: [f32; N]) -> [[f32x8; N]; 4] {
-    let g = exp_neg_x8n(power);
+pub(crate) fn exponent_x8(coefs: [f32; 3], dx: f32x8, dy: f32x8) -> f32x8 {
+    let [a, b, c] = coefs.map(f32x8::splat);
+    mul_add_x8(mul_add_x8(a, dx, b * dy), dx, c * dy * dy)
+}
+
+/// The per-lane terms of `N` (exponent, opacity) pairs, the exponent `power·log₂e` ([`exponent_x8`]):
+/// `G = exp(power)`, the raw `opacity·G`, the clamped α, and the mask of lanes where it counts (`power ≤ 0`
+/// and `α ≥ 1/255`). The `N` exponentials are interleaved ([`exp2_neg_x8n`]): each is a chain of a dozen
+/// dependent operations, and the CPU does not look far enough ahead to overlap them one at a time. Lane for
+/// lane the operations of [`splat_alpha`].
+#[inline(always)]
+pub(crate) fn alpha_terms_x8n<const N: usize>(exponent: [f32x8; N], opacity: [f32; N]) -> [[f32x8; N]; 4] {
+    let g = exp2_neg_x8n(exponent);
     let raw: [f32x8; N] = std::array::from_fn(|k| f32x8::splat(opacity[k]) * g[k]);
     let alpha = raw.map(|r| r.fast_min(f32x8::splat(ALPHA_MAX)));
-    let counts = std::array::from_fn(|k| power[k].simd_le(f32x8::ZERO) & alpha[k].simd_ge(f32x8::splat(ALPHA_MIN)));
+    let counts = std::array::from_fn(|k| exponent[k].simd_le(f32x8::ZERO) & alpha[k].simd_ge(f32x8::splat(ALPHA_MIN)));
     [g, raw, alpha, counts]
+}
+
+/// The transmittance after compositing α: `T·(1 − α)` (`α = 0` leaves `T` as it is, bit for bit). The forward
+/// pass and the Jacobians' walk, which recompute the same `T`, both use it.
+#[inline(always)]
+pub(crate) fn transmittance_after_x8(t: f32x8, alpha: f32x8) -> f32x8 {
+    t * (f32x8::ONE - alpha)
 }
 
 /// `take_batch!(bits, N)`: the lowest `N` set bits of the `u64` variable `bits`, taken out of it, as
@@ -118,10 +144,10 @@ pub(crate) use take_batch;
 /// the same bits), or `None` where the rasterizer skips it (`power > 0` or `α < 1/255`).
 pub fn splat_alpha(s: &Splat, x: f32, y: f32) -> Option<f32> {
     let (dx, dy) = (x - s.mean2d[0], y - s.mean2d[1]);
-    let [a, b, c] = s.conic;
-    let power = -0.5 * (a * dx * dx + c * dy * dy) - b * dx * dy;
-    let alpha = (s.opacity * exp_neg(power)).min(ALPHA_MAX);
-    (power <= 0.0 && alpha >= ALPHA_MIN).then_some(alpha)
+    let [a, b, c] = exponent_coefs(s.conic);
+    let exponent = mul_add(mul_add(a, dx, b * dy), dx, c * dy * dy);
+    let alpha = (s.opacity * exp2_neg(exponent)).min(ALPHA_MAX);
+    (exponent <= 0.0 && alpha >= ALPHA_MIN).then_some(alpha)
 }
 
 struct TileOut<'a> {
@@ -144,7 +170,8 @@ const BATCH: usize = 8;
 pub(crate) struct ChunkParams {
     pub mx: [f32; CHUNK],
     pub my: [f32; CHUNK],
-    pub conic: [[f32; CHUNK]; 3],
+    /// [`exponent_coefs`] of the conic.
+    pub coefs: [[f32; CHUNK]; 3],
     pub opacity: [f32; CHUNK],
     pub color: [[f32; CHUNK]; 3],
     pub depth: [f32; CHUNK],
@@ -155,7 +182,7 @@ impl ChunkParams {
         Self {
             mx: [0.0; CHUNK],
             my: [0.0; CHUNK],
-            conic: [[0.0; CHUNK]; 3],
+            coefs: [[0.0; CHUNK]; 3],
             opacity: [0.0; CHUNK],
             color: [[0.0; CHUNK]; 3],
             depth: [0.0; CHUNK],
@@ -168,8 +195,9 @@ impl ChunkParams {
             let s = &splats[id as usize];
             self.mx[e] = s.mean2d[0];
             self.my[e] = s.mean2d[1];
+            let coefs = exponent_coefs(s.conic);
             for k in 0..3 {
-                self.conic[k][e] = s.conic[k];
+                self.coefs[k][e] = coefs[k];
                 self.color[k][e] = s.color[k];
             }
             self.opacity[e] = s.opacity;
@@ -207,11 +235,11 @@ pub(crate) fn vector_row_half(v: usize) -> (usize, usize) {
 /// The clamped α and counting mask of `N` entries of a chunk at the eight pixels `(x, y)` ([`alpha_terms_x8n`]).
 #[inline(always)]
 fn chunk_alphas_x8n<const N: usize>(p: &ChunkParams, entries: &[usize; N], x: f32x8, y: f32) -> [[f32x8; N]; 2] {
-    let power = entries.map(|e| {
-        let conic = [p.conic[0][e], p.conic[1][e], p.conic[2][e]];
-        power_x8(conic, x - f32x8::splat(p.mx[e]), f32x8::splat(y - p.my[e]))
+    let exponent = entries.map(|e| {
+        let coefs = [p.coefs[0][e], p.coefs[1][e], p.coefs[2][e]];
+        exponent_x8(coefs, x - f32x8::splat(p.mx[e]), f32x8::splat(y - p.my[e]))
     });
-    let [_, _, alpha, counts] = alpha_terms_x8n(power, entries.map(|e| p.opacity[e]));
+    let [_, _, alpha, counts] = alpha_terms_x8n(exponent, entries.map(|e| p.opacity[e]));
     [alpha, counts]
 }
 
@@ -284,23 +312,33 @@ fn rasterize_tile(
                 // enough ahead to overlap them by itself. A short batch repeats its last entry.
                 let (batch, taken) = take_batch!(entries, BATCH);
                 let [alphas, counts] = chunk_alphas_x8n(&params, &batch, x, y);
-                for ((&e, &alpha), &counts) in batch[..taken].iter().zip(&alphas).zip(&counts) {
-                    let next_t = tv * (f32x8::ONE - alpha);
-                    let ok = av & counts;
-                    let stop = ok & next_t.simd_lt(t_min);
-                    let contrib = ok & !stop;
-                    let w = (alpha * tv) & contrib;
-                    rv += w * f32x8::splat(params.color[0][e]);
-                    gv += w * f32x8::splat(params.color[1][e]);
-                    bv += w * f32x8::splat(params.color[2][e]);
-                    dv += w * f32x8::splat(params.depth[e]);
-                    tv = contrib.select(next_t, tv);
+                // The transmittance after each entry, `T·(1 − α)` over the counting ones in order: one multiply
+                // per entry on the dependency chain, the stop tests and the sums off it. It only falls, so the
+                // entries from the first stop on fail the test too, and nothing after a stop counts.
+                let ok: [f32x8; BATCH] = std::array::from_fn(|b| av & counts[b]);
+                let mut t_after = [tv; BATCH];
+                let mut t_k = tv;
+                for b in 0..taken {
+                    t_k = transmittance_after_x8(t_k, alphas[b] & ok[b]);
+                    t_after[b] = t_k;
+                }
+                let mut t_before = tv;
+                for b in 0..taken {
+                    let e = batch[b];
+                    let contrib = ok[b] & !t_after[b].simd_lt(t_min);
+                    let w = (alphas[b] * t_before) & contrib;
+                    rv = mul_add_x8(w, f32x8::splat(params.color[0][e]), rv);
+                    gv = mul_add_x8(w, f32x8::splat(params.color[1][e]), gv);
+                    bv = mul_add_x8(w, f32x8::splat(params.color[2][e]), bv);
+                    dv = mul_add_x8(w, f32x8::splat(params.depth[e]), dv);
+                    tv = contrib.select(t_after[b], tv);
                     nv = contrib.select(f32x8::splat((j0 + e + 1) as f32), nv);
-                    av &= !stop;
-                    if stop.any() && !av.any() {
-                        live &= !(1 << v);
-                        break 'walk;
-                    }
+                    t_before = t_after[b];
+                }
+                av &= !t_after[taken - 1].simd_lt(t_min);
+                if !av.any() {
+                    live &= !(1 << v);
+                    break 'walk;
                 }
             }
             (t[v], rgb[0][v], rgb[1][v], rgb[2][v], dep[v], n_contrib[v], alive[v]) = (tv, rv, gv, bv, dv, nv, av);
@@ -378,6 +416,81 @@ mod tests {
     use super::*;
     use crate::rng::Rng;
 
+    /// The contract read plainly, pixel by pixel: every entry of the pixel's tile list front to back (no
+    /// masks, no batches), α from [`splat_alpha`], the stop before `T·(1 − α) < 1e-4`, the sums as fused
+    /// multiply-adds where the build has them. Also returns whether the pixel stopped early.
+    fn rasterize_plain(splats: &[Splat], bins: &TileBins, camera: &Camera, bg: [f32; 3]) -> (Rendered, usize) {
+        let (w, h) = (camera.width as usize, camera.height as usize);
+        let mut out = Rendered {
+            color: vec![0.0; 3 * w * h],
+            depth: vec![0.0; w * h],
+            occupancy: vec![0.0; w * h],
+            final_t: vec![0.0; w * h],
+            n_contrib: vec![0; w * h],
+        };
+        let mut stopped = 0;
+        for py in 0..h {
+            for px in 0..w {
+                let t_index = (py / TS) * bins.tiles_x as usize + px / TS;
+                let (x, y) = (px as f32 + 0.5, py as f32 + 0.5);
+                let (mut t, mut rgb, mut depth, mut n) = (1.0f32, [0.0f32; 3], 0.0f32, 0u32);
+                for (j, &id) in bins.tile(t_index).iter().enumerate() {
+                    let s = &splats[id as usize];
+                    let Some(alpha) = splat_alpha(s, x, y) else { continue };
+                    let next_t = t * (1.0 - alpha);
+                    if next_t < T_MIN {
+                        stopped += 1;
+                        break;
+                    }
+                    let weight = alpha * t;
+                    for ch in 0..3 {
+                        rgb[ch] = mul_add(weight, s.color[ch], rgb[ch]);
+                    }
+                    depth = mul_add(weight, s.depth, depth);
+                    t = next_t;
+                    n = j as u32 + 1;
+                }
+                let o = py * w + px;
+                for ch in 0..3 {
+                    out.color[3 * o + ch] = rgb[ch] + t * bg[ch];
+                }
+                (out.depth[o], out.occupancy[o], out.final_t[o], out.n_contrib[o]) = (depth, 1.0 - t, t, n);
+            }
+        }
+        (out, stopped)
+    }
+
+    #[test]
+    fn rasterizer_is_the_plain_per_pixel_loop_bit_for_bit() {
+        use crate::render::project::{project, RenderSettings};
+        use crate::synthetic::{random_scene, SceneSpec};
+        use crate::Pose;
+        // Partial edge tiles; opaque splats in many layers, so that most pixels stop early (some of them
+        // inside a batch of eight), and faint ones that the masks leave out of whole segments.
+        let camera = Camera::new(120.0, 120.0, 75.0, 55.0, 150, 110).unwrap();
+        let spec = SceneSpec {
+            count: 6_000,
+            sh_degree: 1,
+            depth: (0.5, 6.0),
+            log_scale: (-4.0, -1.0),
+            raw_opacity: (-4.0, 5.0),
+            sh_rest: 0.2,
+        };
+        let g = random_scene(9, &spec, &camera, &Pose::identity());
+        let splats = project(&g, &camera, &Pose::identity(), &RenderSettings::default());
+        let bins = crate::render::tiles::bin(&splats, &camera);
+        let bg = [0.2, 0.3, 0.4];
+        let fast = rasterize(&splats, &bins, &camera, bg);
+        let (plain, stopped) = rasterize_plain(&splats, &bins, &camera, bg);
+        assert!(stopped > camera.num_pixels() / 4, "the scene must stop many pixels early: {stopped}");
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&fast.color), bits(&plain.color));
+        assert_eq!(bits(&fast.depth), bits(&plain.depth));
+        assert_eq!(bits(&fast.occupancy), bits(&plain.occupancy));
+        assert_eq!(bits(&fast.final_t), bits(&plain.final_t));
+        assert_eq!(fast.n_contrib, plain.n_contrib);
+    }
+
     #[test]
     fn masked_pixels_are_rendered_bit_for_bit_and_the_others_left_unrendered() {
         use crate::render::project::{project, RenderSettings};
@@ -451,8 +564,9 @@ mod tests {
             let x0 = (rng.uniform(0.0, 640.0) as f32).floor() + 0.5;
             let y = (rng.uniform(0.0, 480.0) as f32).floor() + 0.5;
             let xs = f32x8::from(std::array::from_fn::<f32, 8, _>(|l| x0 + l as f32));
-            let power = power_x8(s.conic, xs - f32x8::splat(s.mean2d[0]), f32x8::splat(y - s.mean2d[1]));
-            let [_, _, [alpha], [counts]] = alpha_terms_x8n([power], [s.opacity]);
+            let exponent =
+                exponent_x8(exponent_coefs(s.conic), xs - f32x8::splat(s.mean2d[0]), f32x8::splat(y - s.mean2d[1]));
+            let [_, _, [alpha], [counts]] = alpha_terms_x8n([exponent], [s.opacity]);
             let (alpha, counts) = (alpha.to_array(), counts.to_bitmask());
             for l in 0..8 {
                 let want = splat_alpha(&s, x0 + l as f32, y);
