@@ -258,8 +258,8 @@ pub fn rasterize_backward(state: &RenderState, cot: &ImageCotangents) -> SplatGr
         v_color: vec![[0.0; 3]; n],
         v_depth: vec![0.0; n],
     };
-    // Every task reads all the entries: a few tasks, not one per core on a large machine.
-    let part = n.div_ceil((2 * rayon::current_num_threads()).min(8)).max(1);
+    // Every task reads all the entries: one per thread, and a few, not one per core, on a large machine.
+    let part = n.div_ceil(rayon::current_num_threads().min(8)).max(1);
     grads
         .v_mean2d
         .par_chunks_mut(part)
@@ -271,11 +271,19 @@ pub fn rasterize_backward(state: &RenderState, cot: &ImageCotangents) -> SplatGr
         .for_each(|(chunk, ((((v_mean2d, v_conic), v_opacity), v_color), v_depth))| {
             let (first, len) = (chunk * part, v_mean2d.len());
             let mut acc = vec![[0.0f32; 10]; len];
-            for (&id, g) in bins.ids.iter().zip(&entry_grads) {
-                let j = (id as usize).wrapping_sub(first);
-                if j < len {
+            // Eight entries at a time: which of them are this task's, without a branch per entry (half of
+            // them would be mispredicted), then those in order.
+            for (ids, grads) in bins.ids.chunks(8).zip(entry_grads.chunks(8)) {
+                let mut mine = 0u32;
+                for (l, &id) in ids.iter().enumerate() {
+                    mine |= u32::from((id as usize).wrapping_sub(first) < len) << l;
+                }
+                while mine != 0 {
+                    let l = mine.trailing_zeros() as usize;
+                    mine &= mine - 1;
+                    let (sum, g) = (&mut acc[ids[l] as usize - first], &grads[l]);
                     for k in 0..10 {
-                        acc[j][k] += g[k];
+                        sum[k] += g[k];
                     }
                 }
             }
