@@ -40,21 +40,21 @@
 //! A splat is applied to a group only where the forward pass composited it: lanes on the rows of its bounding
 //! box (the forward's row restriction), up to each pixel's last contributor. An entry whose row segments (the
 //! bins' conservative masks) miss every group is skipped before its data are read, and so is a group it
-//! misses, lies outside of, or counts in no lane of. The α of the groups an entry reaches are computed four
-//! at a time, their exponentials interleaved (as in the rasterizer), before each group's update. The list's
-//! splats and tangents are copied 32 entries at a time before they are applied: read one by one at the head
-//! of the long per-entry work, each waited for memory (the list is in depth order, scattered over the map's
-//! arrays). Pixels outside the mask get zero Jacobians. [`for_each_tile`] hands each tile's Jacobians to a
+//! misses (tested eight groups at a time), lies outside of, or counts in no lane of. The α of the groups an
+//! entry reaches are computed four at a time, their exponentials interleaved (as in the rasterizer), before
+//! each group's update. The list's splats and tangents are prefetched 32 entries at a time before they are
+//! applied: read one by one at the head of the long per-entry work, each waited for memory (the list is in
+//! depth order, scattered over the map's arrays). Pixels outside the mask get zero Jacobians. [`for_each_tile`] hands each tile's Jacobians to a
 //! closure (the Gauss-Newton normal equations are reduced there, per tile, without storing full-image
 //! Jacobians) and returns the results in tile order; [`pose_jacobians`] assembles images.
 
 use nalgebra::{Matrix2, Matrix2x3, Matrix3x2, Vector3};
 use rayon::prelude::*;
-use wide::f32x8;
+use wide::{f32x8, u32x8};
 
 use crate::fastmath::mul_add_x8 as fma;
 use crate::gaussians::Gaussians;
-use crate::render::project::{cov3d_x8, view_intermediates, Prepared, Splat, View, ALPHA_MAX, TILE};
+use crate::render::project::{cov3d_x8, view_intermediates, Prepared, View, ALPHA_MAX, TILE};
 use crate::render::project_x8::{colors_x8, cross, mat_mul, padded_group, transposed, view_terms_x8};
 use crate::render::rasterize::{
     alpha_terms_x8n, exponent_coefs, exponent_x8, splat_rows, take_batch, transmittance_after_x8, TILE_PIXELS,
@@ -419,6 +419,21 @@ struct Acc {
     dd: [f32x8; 6],
 }
 
+/// Hint the cache to fetch every line of `value` (no effect on results; a no-op off x86-64).
+#[inline(always)]
+fn prefetch<T>(value: &T) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let start = (value as *const T).cast::<i8>();
+        for offset in (0..std::mem::size_of::<T>()).step_by(64).chain([std::mem::size_of::<T>() - 1]) {
+            // SAFETY: a prefetch only hints the cache; the address lies inside `value`.
+            unsafe { std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(start.add(offset)) };
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = value;
+}
+
 #[allow(clippy::too_many_arguments)]
 fn tile_jacobians<const DEPTH: bool>(
     tx: u32,
@@ -463,6 +478,16 @@ fn tile_jacobians<const DEPTH: bool>(
         (xs[k], rows_of[k], n_contrib[k], bounds[k]) = (f32x8::from(x), f32x8::from(row), f32x8::from(n), b);
     }
 
+    // The same per group, as eight-lane vectors of eight groups (groups past `groups` are never reached:
+    // their `group_max` is 0).
+    let group_max_f: [f32x8; TILE_VECS / 8] =
+        std::array::from_fn(|v| f32x8::from(std::array::from_fn::<f32, 8, _>(|l| group_max[8 * v + l] as f32)));
+    let group_bounds: [[f32x8; 4]; TILE_VECS / 8] = std::array::from_fn(|v| {
+        std::array::from_fn(|i| f32x8::from(std::array::from_fn::<f32, 8, _>(|l| bounds[8 * v + l][i])))
+    });
+    let group_segments: [u32x8; TILE_VECS / 8] =
+        std::array::from_fn(|v| u32x8::from(std::array::from_fn::<u32, 8, _>(|l| segments[8 * v + l])));
+
     let zero = [f32x8::ZERO; 6];
     let mut acc = [Acc { t: f32x8::ONE, dt: zero, dc: [f32x8::ZERO; 18], dd: zero }; TILE_VECS];
     let alpha_max = f32x8::splat(ALPHA_MAX);
@@ -471,12 +496,10 @@ fn tile_jacobians<const DEPTH: bool>(
     let max_n = group_max[..groups].iter().copied().max().unwrap_or(0);
     let tile_segments = segments[..groups].iter().fold(0, |u, &m| u | m);
     // The list's splats and tangents lie scattered over the map's arrays (the list is in depth order): they
-    // are copied GATHER entries at a time in a short loop, whose independent loads the CPU overlaps, rather
-    // than one at a time at the head of the long per-entry work, where each waits for memory.
+    // are prefetched GATHER entries at a time in a short loop, whose independent loads the CPU overlaps,
+    // rather than waited for one at a time at the head of the long per-entry work.
     let mut gathered_j = [0usize; GATHER];
     let mut gathered_segments = [0u32; GATHER];
-    let mut gathered_splats = [Splat::default(); GATHER];
-    let mut gathered_tangents = [SplatTangents::default(); GATHER];
     for j0 in (0..max_n).step_by(GATHER) {
         let mut n = 0;
         for j in j0..(j0 + GATHER).min(max_n) {
@@ -486,14 +509,14 @@ fn tile_jacobians<const DEPTH: bool>(
             if entry_segments != 0 {
                 gathered_j[n] = j;
                 gathered_segments[n] = entry_segments;
-                gathered_splats[n] = state.splats[ids[j] as usize];
-                gathered_tangents[n] = *tangents.of(ids[j]);
+                prefetch(&state.splats[ids[j] as usize]);
+                prefetch(tangents.of(ids[j]));
                 n += 1;
             }
         }
         for e in 0..n {
             let (j, entry_segments) = (gathered_j[e], gathered_segments[e]);
-            let (s, st) = (&gathered_splats[e], &gathered_tangents[e]);
+            let (s, st) = (&state.splats[ids[j] as usize], tangents.of(ids[j]));
             // The forward pass composites a splat only on the rows of its bounding box (and its columns hold
             // every pixel where it can reach α ≥ 1/255).
             let (r0, r1) = splat_rows(s, ty);
@@ -502,6 +525,25 @@ fn tile_jacobians<const DEPTH: bool>(
             }
             let (r0f, r1f) = (r0 as f32, r1 as f32);
             let (cx0, cx1) = (s.mean2d[0] - s.extent[0], s.mean2d[0] + s.extent[0]);
+            // The groups this entry may reach: some lane still needs it (`j < group_max`), the segments meet,
+            // and the group's box meets the splat's rows and columns. The bounds are finite (a binned splat's
+            // box is), so these comparisons are the negation of a skip test. Eight groups at a time.
+            let mut reach_bits = 0u64;
+            let (j_f, es) = (f32x8::splat(j as f32), u32x8::splat(entry_segments));
+            for v in 0..groups.div_ceil(8) {
+                let b = &group_bounds[v];
+                let segments_meet: f32x8 = wide::bytemuck::cast(!(group_segments[v] & es).simd_eq(u32x8::ZERO));
+                let reached = j_f.simd_lt(group_max_f[v])
+                    & segments_meet
+                    & b[3].simd_ge(f32x8::splat(r0f))
+                    & b[2].simd_lt(f32x8::splat(r1f))
+                    & b[1].simd_ge(f32x8::splat(cx0))
+                    & b[0].simd_le(f32x8::splat(cx1));
+                reach_bits |= (reached.to_bitmask() as u64) << (8 * v);
+            }
+            if reach_bits == 0 {
+                continue;
+            }
             let [mx, my] = s.mean2d;
             let [ca, cb, cc] = s.conic.map(f32x8::splat);
             let coefs = exponent_coefs(s.conic);
@@ -518,21 +560,7 @@ fn tile_jacobians<const DEPTH: bool>(
                 std::array::from_fn(|ch| std::array::from_fn(|m| f32x8::splat(st.color[ch][m])));
             let entry = f32x8::splat(j as f32);
             let (row_lo, row_hi) = (f32x8::splat(r0f), f32x8::splat(r1f));
-            // The groups this entry may reach, their α computed JBATCH at a time ([`alpha_terms_x8n`]). The bounds
-            // are finite (a binned splat's box is), so these comparisons are the negation of the old skip test.
-            let mut reach_bits = 0u64;
-            for k in 0..groups {
-                let b = bounds[k];
-                if j < group_max[k]
-                    && entry_segments & segments[k] != 0
-                    && b[3] >= r0f
-                    && b[2] < r1f
-                    && b[1] >= cx0
-                    && b[0] <= cx1
-                {
-                    reach_bits |= 1 << k;
-                }
-            }
+            // Their α computed JBATCH groups at a time ([`alpha_terms_x8n`]).
             while reach_bits != 0 {
                 let (batch, taken) = take_batch!(reach_bits, JBATCH);
                 let offsets =
