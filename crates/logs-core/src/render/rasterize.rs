@@ -59,6 +59,19 @@ pub struct Rendered {
     pub n_contrib: Vec<u32>,
 }
 
+impl Rendered {
+    /// Zeroed `w × h` images, to be written pixel by pixel.
+    fn zeros(w: usize, h: usize) -> Self {
+        Self {
+            color: vec![0.0; 3 * w * h],
+            depth: vec![0.0; w * h],
+            occupancy: vec![0.0; w * h],
+            final_t: vec![0.0; w * h],
+            n_contrib: vec![0; w * h],
+        }
+    }
+}
+
 /// Pixel-centre x of the 8-lane halves of a tile row.
 #[inline]
 pub(crate) fn tile_columns(tx: u32) -> [f32x8; ROW_VECS] {
@@ -384,13 +397,7 @@ pub fn rasterize_only(
     if let Some(m) = only {
         assert_eq!(m.len(), w * h, "the pixel mask is [H, W]");
     }
-    let mut out = Rendered {
-        color: vec![0.0; w * h * 3],
-        depth: vec![0.0; w * h],
-        occupancy: vec![0.0; w * h],
-        final_t: vec![0.0; w * h],
-        n_contrib: vec![0; w * h],
-    };
+    let mut out = Rendered::zeros(w, h);
     let band = TS * w;
     out.color
         .par_chunks_mut(3 * band)
@@ -418,16 +425,10 @@ mod tests {
 
     /// The contract read plainly, pixel by pixel: every entry of the pixel's tile list front to back (no
     /// masks, no batches), α from [`splat_alpha`], the stop before `T·(1 − α) < 1e-4`, the sums as fused
-    /// multiply-adds where the build has them. Also returns whether the pixel stopped early.
+    /// multiply-adds where the build has them. Also returns how many pixels stopped early.
     fn rasterize_plain(splats: &[Splat], bins: &TileBins, camera: &Camera, bg: [f32; 3]) -> (Rendered, usize) {
         let (w, h) = (camera.width as usize, camera.height as usize);
-        let mut out = Rendered {
-            color: vec![0.0; 3 * w * h],
-            depth: vec![0.0; w * h],
-            occupancy: vec![0.0; w * h],
-            final_t: vec![0.0; w * h],
-            n_contrib: vec![0; w * h],
-        };
+        let mut out = Rendered::zeros(w, h);
         let mut stopped = 0;
         for py in 0..h {
             for px in 0..w {
