@@ -1,5 +1,5 @@
 //! Branch-free math for the rasterizer's SIMD loops (std's `exp2` is a libm call per lane), with the scalar
-//! twins they are tested against.
+//! twins they are tested against, and the cache hint its walks over depth-ordered lists use.
 
 use wide::{f32x8, u32x8};
 
@@ -76,6 +76,21 @@ pub fn mul_add_x8(a: f32x8, b: f32x8, c: f32x8) -> f32x8 {
     } else {
         a * b + c
     }
+}
+
+/// Hint the cache to fetch every line of `value` (no effect on results; a no-op off x86-64).
+#[inline(always)]
+pub(crate) fn prefetch<T>(value: &T) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let start = (value as *const T).cast::<i8>();
+        for offset in (0..std::mem::size_of::<T>()).step_by(64).chain([std::mem::size_of::<T>() - 1]) {
+            // SAFETY: a prefetch only hints the cache; the address lies inside `value`.
+            unsafe { std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(start.add(offset)) };
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = value;
 }
 
 #[cfg(test)]

@@ -44,15 +44,16 @@
 //! entry reaches are computed four at a time, their exponentials interleaved (as in the rasterizer), before
 //! each group's update. The list's splats and tangents are prefetched 32 entries at a time before they are
 //! applied: read one by one at the head of the long per-entry work, each waited for memory (the list is in
-//! depth order, scattered over the map's arrays). Pixels outside the mask get zero Jacobians. [`for_each_tile`] hands each tile's Jacobians to a
-//! closure (the Gauss-Newton normal equations are reduced there, per tile, without storing full-image
-//! Jacobians) and returns the results in tile order; [`pose_jacobians`] assembles images.
+//! depth order, scattered over the map's arrays). Pixels outside the mask get zero Jacobians.
+//! [`for_each_tile`] hands each tile's Jacobians to a closure (the Gauss-Newton normal equations are reduced
+//! there, per tile, without storing full-image Jacobians) and returns the results in tile order;
+//! [`pose_jacobians`] assembles images.
 
 use nalgebra::{Matrix2, Matrix2x3, Matrix3x2, Vector3};
 use rayon::prelude::*;
 use wide::{f32x8, u32x8};
 
-use crate::fastmath::mul_add_x8 as fma;
+use crate::fastmath::{mul_add_x8 as fma, prefetch};
 use crate::gaussians::Gaussians;
 use crate::render::project::{cov3d_x8, view_intermediates, Prepared, View, ALPHA_MAX, TILE};
 use crate::render::project_x8::{colors_x8, cross, mat_mul, padded_group, transposed, view_terms_x8};
@@ -417,21 +418,6 @@ struct Acc {
     /// `6·ch + m`.
     dc: [f32x8; 18],
     dd: [f32x8; 6],
-}
-
-/// Hint the cache to fetch every line of `value` (no effect on results; a no-op off x86-64).
-#[inline(always)]
-fn prefetch<T>(value: &T) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        let start = (value as *const T).cast::<i8>();
-        for offset in (0..std::mem::size_of::<T>()).step_by(64).chain([std::mem::size_of::<T>() - 1]) {
-            // SAFETY: a prefetch only hints the cache; the address lies inside `value`.
-            unsafe { std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(start.add(offset)) };
-        }
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    let _ = value;
 }
 
 #[allow(clippy::too_many_arguments)]

@@ -25,7 +25,8 @@
 
 use rayon::prelude::*;
 
-use crate::render::project::{Splat, ALPHA_MAX, TILE};
+use crate::fastmath::prefetch;
+use crate::render::project::{ALPHA_MAX, TILE};
 use crate::render::rasterize::{
     alpha_terms_x8n, exponent_coefs, exponent_x8, take_batch, tile_columns, vector_row_half, TILE_VECS,
 };
@@ -138,12 +139,8 @@ fn backward_tile<const DEPTH: bool, const OCCUPANCY: bool>(
             active |= 1 << by_last[next].1;
             next += 1;
         }
-        #[cfg(target_arch = "x86_64")]
         if j >= PREFETCH {
-            let ahead: *const Splat = &state.splats[ids[j - PREFETCH] as usize];
-            // SAFETY: a prefetch only hints the cache; the pointer is to a live element (the splats are 64
-            // bytes, so one line holds the parameters the entry reads).
-            unsafe { std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(ahead.cast()) };
+            prefetch(&state.splats[ids[j - PREFETCH] as usize]);
         }
         let mut todo = (masks[j] & active) as u64;
         if todo == 0 {
