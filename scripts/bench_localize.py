@@ -83,6 +83,11 @@ def main() -> None:
                     coarse_name,
                     LocalizeConfig(refiner=refiner, use_depth=True, coarse=coarse),
                 )
+                # The same without the ICP of the query's depth (logs.depth_icp): the photometric pose alone.
+                variants[f"{label} RGB-D no ICP{tag}"] = (
+                    coarse_name,
+                    LocalizeConfig(refiner=refiner, use_depth=True, depth_icp=False, coarse=coarse),
+                )
             # Further refinements from the same PnP pose, each with some RefineOptions settings changed.
             changed: list[tuple[str, bool, dict]] = []
             for text in args.refine_variant:

@@ -396,6 +396,27 @@ def _(w, tmp):
     return _localize(w, tmp / "p.txt", map_dir=m), "features.npz: damaged feature file", [], [tmp / "p.txt"]
 
 
+@case("localize --depth with a damaged depth_grid.npz")
+def _(w, tmp):
+    m = _damaged_map(w, tmp, lambda m: (m / "depth_grid.npz").write_bytes(b"PK\x03\x04 not a zip"))
+    return (
+        _localize(w, tmp / "p.txt", "--depth", map_dir=m),
+        "depth_grid.npz: damaged depth grid",
+        [],
+        [tmp / "p.txt"],
+    )
+
+
+@case("localize --no-depth-icp without --depth")
+def _(w, tmp):
+    return (
+        _localize(w, tmp / "p.txt", "--no-depth-icp"),
+        "--no-depth-icp is an option of --depth",
+        [],
+        [tmp / "p.txt"],
+    )
+
+
 @case("localize with a features.npz missing an array")
 def _(w, tmp):
     def damage(m):

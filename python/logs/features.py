@@ -22,7 +22,6 @@ from __future__ import annotations
 import contextlib
 import functools
 import os
-import zipfile
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,7 +33,7 @@ from threadpoolctl import ThreadpoolController
 
 from .datasets.images import decode_image
 from .errors import InputError, MapFormatError
-from .fileio import atomic_path
+from .fileio import atomic_path, read_npz
 
 
 @dataclass(frozen=True)
@@ -235,18 +234,8 @@ def save_features(path: str | os.PathLike[str], features: Mapping[str, Features]
 
 def load_features(path: str | os.PathLike[str]) -> dict[str, Features]:
     """Read a feature file written by `save_features`; a damaged one raises `MapFormatError` naming it."""
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"feature file not found: {path}")
     keys = ("names", "counts", "keypoints", "scales", "orientations", "descriptors")
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            arrays = {k: data[k] for k in keys if k in data.files}
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
-        raise MapFormatError(f"{path}: damaged feature file ({err})") from None
-    missing = [k for k in keys if k not in arrays]
-    if missing:
-        raise MapFormatError(f"{path}: damaged feature file (no array {missing[0]!r})")
+    arrays = read_npz(path, keys, "feature file")
     names, counts = arrays["names"], arrays["counts"]
     kp, sc, ori, desc = (arrays[k] for k in ("keypoints", "scales", "orientations", "descriptors"))
     total = len(kp)

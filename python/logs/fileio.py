@@ -28,13 +28,14 @@ import json
 import os
 import shutil
 import tempfile
-from collections.abc import Iterator, Mapping
+import zipfile
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from logs.errors import InputError, OutputError
+from logs.errors import InputError, MapFormatError, OutputError
 
 REGISTRY = ".logs-outputs"  # per folder: {file name: sha256} of the files logs wrote there
 MARKER = ".logs-output"  # inside a directory output: {"kind": ...}
@@ -83,6 +84,23 @@ def read_json(path: str | os.PathLike[str], what: str = "JSON file") -> object:
         ) from None
     except RecursionError:
         raise InputError(f"{path}: the {what} is nested too deeply") from None
+
+
+def read_npz(path: str | os.PathLike[str], keys: Sequence[str], what: str) -> dict[str, np.ndarray]:
+    """The arrays ``keys`` of a map's ``.npz`` file (no pickles); missing file → FileNotFoundError, an
+    unreadable archive or a missing array → `MapFormatError` naming the file and the ``what``."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{what} not found: {path}")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {k: data[k] for k in keys if k in data.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
+        raise MapFormatError(f"{path}: damaged {what} ({err})") from None
+    missing = [k for k in keys if k not in arrays]
+    if missing:
+        raise MapFormatError(f"{path}: damaged {what} (no array {missing[0]!r})")
+    return arrays
 
 
 # ----------------------------------------------------------------------------------------------------------

@@ -10,7 +10,9 @@ when refinement does not lower the photometric cost (`accepted: false`). Every p
 the map rendered at it); below ``--min-confidence`` the query is `uncertain`: its pose is in the diagnostics
 but not in the pose file (unless ``--keep-uncertain``). The refined pose is then expressed in
 the frame of the mapping poses around it (`logs.alignment`; `--no-align` keeps the map's own frame); the
-diagnostics keep both and name the mapping views used.
+diagnostics keep both and name the mapping views used. With ``--depth`` on a map made with sensor depth, the
+query's depth is then aligned by ICP to the mapping views' depth (`logs.depth_icp`; ``--no-depth-icp`` skips
+it), which corrects what the map gets wrong between its views; the diagnostics say whether it was applied.
 
 Outputs: the pose file (`name qw qx qy qz tx ty tz`, cam_from_world, sorted by name) and the diagnostics, a
 JSON object (`logs.diagnostics`, the schema `logs eval` reads too: the map, the settings, and a ``queries``
@@ -50,13 +52,14 @@ from logs.datasets.images import (
     strip_image_suffix,
 )
 from logs.datasets.split import read_name_list
+from logs.depth_icp import GridView, grid_views, refine_with_depth
 from logs.diagnostics import FORMAT as DIAGNOSTICS_FORMAT
 from logs.diagnostics import CoarseRecord, DiagnosticsRecord, read_diagnostics, write_diagnostics
 from logs.errors import InputError
 from logs.features import read_grey
 from logs.fileio import check_distinct, check_output_file, read_bytes
 from logs.geometry import camera_of
-from logs.mapdir import MAP_JSON, Map, MapInfo
+from logs.mapdir import DEPTH_GRID, MAP_JSON, Map, MapInfo
 from logs.options import float_at_least, fraction, positive_int
 from logs.poses import write_poses
 from logs.status import STATUS_FAILED, STATUS_OK, STATUS_UNCERTAIN
@@ -69,6 +72,9 @@ class LocalizeConfig:
     refine: bool = True
     refiner: str = "gauss-newton"
     use_depth: bool = False  # geometric residual with the query's sensor depth (RGB-D)
+    # With use_depth: after photometric refinement, ICP of the query's depth against the mapping views' sensor
+    # depth (logs.depth_icp), on maps that have it
+    depth_icp: bool = True
     align: bool = True  # express refined poses in the frame of the nearby mapping poses (logs.alignment)
     downscale: float | None = None  # refinement resolution; None = the map's training downscale
     coarse: CoarseConfig = field(default_factory=CoarseConfig)
@@ -168,6 +174,13 @@ class Localizer:
             self.anchors = Anchors(
                 [v.name for v in views], [v.pose() for v in views], [v.map_cam_from_world for v in views]
             )
+        self.depth_views: list[GridView] | None = None  # what the query's depth is aligned to (ICP)
+        self.depth_stride = 1
+        if self.config.refine and self.config.use_depth and self.config.depth_icp:
+            grid = self.map.depth_grid()
+            if grid is not None:
+                self.depth_views = grid_views(grid, {v.name: (v.pose(), v.intrinsics) for v in views})
+                self.depth_stride = grid.stride
 
     def settings(self) -> dict:
         """What a result depends on besides the query: the map (its path and map.json) and the settings."""
@@ -265,7 +278,33 @@ class Localizer:
             aligned, info = self.anchors.align_pose(refined)
             out["cam_from_world"] = aligned
             out["alignment"] = {"applied": True} | asdict(info)
+        if self.config.use_depth:
+            out["depth_icp"] = self._depth_icp(frame, out)
         return out
+
+    def _depth_icp(self, frame: Frame, out: dict) -> dict:
+        """ICP of the query's depth from the refined (aligned) pose, which it replaces when applied; the
+        record of what was done."""
+        if not self.config.depth_icp:
+            return {"applied": False, "reason": "disabled (--no-depth-icp)"}
+        if self.depth_views is None:
+            return {
+                "applied": False,
+                "reason": f"the map has no {DEPTH_GRID} (made without sensor depth, or before it existed)",
+            }
+        t0 = time.perf_counter()
+        result = refine_with_depth(
+            self.depth_views,
+            self.depth_stride,
+            load_frame_depth(frame),
+            frame.intrinsics,
+            np.asarray(out["cam_from_world"], dtype=np.float64),
+        )
+        if result.applied:
+            out["cam_from_world"] = result.cam_from_world
+        record = result.to_dict()
+        del record["cam_from_world"]  # the refinement's own, when applied
+        return record | {"seconds": time.perf_counter() - t0}
 
 
 def query_frames_from_dataset(path: Path, fmt: str, query_list: Path | None, info: MapInfo) -> list[Frame]:
@@ -429,6 +468,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--refiner", choices=REFINERS, default="gauss-newton")
     parser.add_argument("--depth", action="store_true", help="use the queries' sensor depth in refinement")
     parser.add_argument(
+        "--no-depth-icp",
+        action="store_true",
+        help="with --depth: skip aligning the query's depth to the mapping views' depth after refinement",
+    )
+    parser.add_argument(
         "--no-align",
         action="store_true",
         help="report refined poses in the map's own frame, not aligned to the nearby mapping poses",
@@ -465,6 +509,8 @@ def run(args: argparse.Namespace) -> int:
         inputs={"query list": args.query_list},
         input_dirs={"map": args.map_dir},
     )
+    if args.no_depth_icp and not args.depth:
+        raise InputError("--no-depth-icp is an option of --depth (which uses the queries' sensor depth)")
     check_output_file(args.out, "--out")
     if args.diagnostics is not None:
         check_output_file(args.diagnostics, "--diagnostics")
@@ -472,6 +518,7 @@ def run(args: argparse.Namespace) -> int:
         refine=not args.no_refine,
         refiner=args.refiner,
         use_depth=args.depth,
+        depth_icp=not args.no_depth_icp,
         align=not args.no_align,
         downscale=args.downscale,
         min_confidence=args.min_confidence,

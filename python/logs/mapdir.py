@@ -5,6 +5,8 @@ Layout (DESIGN.md):
 - `sparse/`        the SfM model with the known poses (COLMAP binary), from `logs.sfm.triangulate`
 - `features.npz`   SIFT features of the mapping images (localization matches against them)
 - `retrieval.npz`  the global retrieval index over the mapping images
+- `depth_grid.npz` the mapping views' sampled sensor depth and normals (`logs.depth_icp`), in maps made with
+                   sensor depth only: what `logs localize --depth` aligns the query's depth to
 - `map.json`       `MapInfo`: dataset, split, mapping cameras and poses, training settings, quality, timings
 - `.logs-output`   the marker that says `logs map` wrote the folder (`logs.fileio.OutputDir`)
 - `checkpoint/`    training checkpoints while `logs map` runs in ``MAP_DIR.partial`` (removed when it finishes)
@@ -46,6 +48,7 @@ from logs.geometry import check_pose
 
 if TYPE_CHECKING:
     from logs import _core
+    from logs.depth_icp import DepthGrid
     from logs.features import Features
     from logs.retrieval import RetrievalIndex
     from logs.sfm import SparseModel
@@ -55,7 +58,14 @@ MAP_JSON = "map.json"
 SPARSE = "sparse"
 FEATURES = "features.npz"
 RETRIEVAL = "retrieval.npz"
-PARTS = {"gaussians": GAUSSIANS, "sparse": SPARSE, "features": FEATURES, "retrieval": RETRIEVAL}
+DEPTH_GRID = "depth_grid.npz"
+PARTS = {
+    "gaussians": GAUSSIANS,
+    "sparse": SPARSE,
+    "features": FEATURES,
+    "retrieval": RETRIEVAL,
+    "depth_grid": DEPTH_GRID,
+}
 MAP_VERSION = 1
 KIND = "map"
 
@@ -290,6 +300,14 @@ class Map:
         from logs.retrieval import RetrievalIndex
 
         return RetrievalIndex.load(self.require("retrieval").path)
+
+    def depth_grid(self) -> DepthGrid | None:
+        """The mapping views' depth grid (`logs.depth_icp`), or None when the map has none (made without
+        sensor depth, or before it existed)."""
+        from logs.depth_icp import DepthGrid
+
+        path = self.part("depth_grid")
+        return DepthGrid.load(path) if path.exists() else None
 
     def mapping_names(self) -> list[str]:
         return [v.name for v in self.info.mapping]

@@ -39,6 +39,7 @@ from logs.alignment import map_optimal_poses
 from logs.datasets import load_dataset, select_split
 from logs.datasets.base import Frame, Intrinsics
 from logs.datasets.images import load_color, load_depth, load_frame
+from logs.depth_icp import DepthGrid
 from logs.depth_prior import MvsConfig, mvs_priors, sparse_priors, split_prior
 from logs.errors import InputError, Terminated
 from logs.evaluate import pose_errors
@@ -525,6 +526,15 @@ def build_map(
     timings["sfm"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
+    grid_views = 0
+    if config.depth == "sensor":  # what `logs localize --depth` aligns the query's depth to
+        grid = DepthGrid.from_frames(mapping)
+        if grid.names:
+            grid.save(work)
+            grid_views = len(grid.names)
+    timings["depth_grid"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
     prior_stats = add_geometric_priors(views, model, config, work, executor)
     timings["depth_prior"] = time.perf_counter() - t0
 
@@ -593,6 +603,7 @@ def build_map(
             "num_gaussians": len(gaussians),
             "num_sfm_points": model.num_points,
             "num_map_depth_points": map_points,
+            "num_depth_grid_views": grid_views,
             "num_mapping": len(mapping),
         },
     )

@@ -17,7 +17,6 @@ Contract:
 from __future__ import annotations
 
 import os
-import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,7 +25,7 @@ import numpy as np
 
 from .errors import InputError, MapFormatError
 from .features import Features, load_features, normalize_descriptors
-from .fileio import atomic_path
+from .fileio import atomic_path, read_npz
 from .mapdir import FEATURES, RETRIEVAL
 
 
@@ -71,16 +70,7 @@ class RetrievalIndex:
     def load(map_dir: str | os.PathLike[str]) -> RetrievalIndex:
         """Read ``map_dir/retrieval.npz``."""
         path = Path(map_dir) / RETRIEVAL
-        if not path.exists():
-            raise FileNotFoundError(f"no retrieval index: {path}")
-        try:
-            with np.load(path, allow_pickle=False) as data:
-                arrays = {k: data[k] for k in ("names", "centers", "vectors") if k in data.files}
-        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
-            raise MapFormatError(f"{path}: damaged retrieval index ({err})") from None
-        missing = [k for k in ("names", "centers", "vectors") if k not in arrays]
-        if missing:
-            raise MapFormatError(f"{path}: damaged retrieval index (no array {missing[0]!r})")
+        arrays = read_npz(path, ("names", "centers", "vectors"), "retrieval index")
         names, centers, vectors = arrays["names"], arrays["centers"], arrays["vectors"]
         k = len(centers)
         if (
