@@ -33,7 +33,10 @@ _GREY = np.array([0.299, 0.587, 0.114], np.float32)
 @dataclass(frozen=True)
 class ReinitConfig:
     rounds: int = 3  # render -> match -> PnP rounds (stops early when the pose stops moving)
-    min_inliers: int = 20  # a round with fewer PnP inliers keeps its starting pose
+    # A round with fewer PnP inliers keeps its starting pose. 15, not 20: chosen on the validation half of the
+    # fern queries (the δm preset, seed 0: its two failures were turns of the search with 17-19 and 15
+    # inliers); docs/benchmarks.md has the other seeds.
+    min_inliers: int = 15
     min_opacity: float = 0.95  # render keypoints are lifted only where the map is this opaque
     ransac_max_error: float = 4.0  # px, at the query's resolution
     converged_m: float = 1e-3  # a round that moves the pose less than this (map units) and ...
