@@ -47,7 +47,8 @@ class DepthIcpConfig:
     # of both redkitchen maps (docs/benchmarks.md): 2 better than 3, 4 or 6 on the 50-frame map (more views
     # bring in the given poses' drift between distant frames), the same within 0.1 cm / 0.05° on 10 frames.
     views: int = 2
-    gates: tuple[float, ...] = (0.10, 0.05, 0.03)  # correspondence distance gates, metres (map units)
+    # Correspondence distance gates in map units: metres, as every map made with sensor depth is metric.
+    gates: tuple[float, ...] = (0.10, 0.05, 0.03)
     iterations_per_gate: int = 10
     min_correspondences: int = 200
     max_translation_fraction: float = 0.05  # of the query's median depth: a larger correction is refused
@@ -75,8 +76,8 @@ class DepthAlignment:
 
 def normals_and_points(depth: np.ndarray, k: Intrinsics, stride: int) -> tuple[np.ndarray, np.ndarray]:
     """Camera-frame points ``[h, w, 3]`` and unit normals ``[h, w, 3]`` at the pixels ``stride·i + stride//2``
-    of a depth image (0 / NaN-free zeros where the depth or a neighbour is missing or the pixel is on a depth
-    edge). Normals from the cross product of the central differences of the full-resolution back-projection."""
+    of a depth image, both zero where the depth or a neighbour's is missing or the pixel is on a depth edge.
+    Normals from the cross product of the central differences of the full-resolution back-projection."""
     if depth.shape != (k.height, k.width):
         raise InputError(f"depth is {depth.shape[::-1]}, its intrinsics say {k.width}x{k.height}")
     vs = np.arange(stride // 2, k.height, stride)
@@ -151,6 +152,7 @@ class DepthGrid:
         ok = (
             names.ndim == 1
             and names.dtype.kind == "U"
+            and len(set(names.tolist())) == len(names)
             and stride.shape == ()
             and stride.dtype.kind == "i"
             and int(stride) >= 1
