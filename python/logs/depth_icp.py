@@ -5,7 +5,7 @@ Why: between the views of a few-shot map the Gaussians are off by about 2 cm (on
 Gauss-Newton started at a query's true pose drifts 1.8 cm), so photometric refinement cannot get closer than
 that. The mapping views' own sensor depth, placed with their given poses, is the scene's geometry to a few
 millimetres wherever they saw it, and it is in the frame of the given poses. Aligning the query's depth to it
-is KinectFusion's tracking step (projective association, point-to-plane, Newson et al. 2011) against a
+is KinectFusion's tracking step (projective association, point-to-plane, Newcombe et al. 2011) against a
 handful of keyframes instead of a fused volume. Measured in docs/benchmarks.md.
 
 Contract:
@@ -13,8 +13,10 @@ Contract:
   at every ``stride``-th pixel of its colour grid and the surface normal there (camera frame, from the full
   resolution depth's neighbours), 0 where the depth is missing or at a depth edge. `save(map_dir)` writes
   ``depth_grid.npz`` atomically; `DepthGrid.load(path)` checks every array (`MapFormatError` naming the file).
-- `refine_with_depth(grid, views, depth, intrinsics, cam_from_world, config)`: the query's depth (its own colour
-  grid, metres) sampled every `DepthIcpConfig.query_stride` pixels, placed with ``cam_from_world``; the
+- `grid_views(grid, poses)`: the grid's views with their given poses and intrinsics from map.json (a view
+  map.json does not have, or a grid of the wrong size, is a `MapFormatError`).
+- `refine_with_depth(views, stride, depth, intrinsics, cam_from_world, config)`: the query's depth (its own
+  colour grid, metres) sampled every `DepthIcpConfig.query_stride` pixels, placed with ``cam_from_world``; the
   `DepthIcpConfig.views` mapping views that see most of it; then Gauss-Newton on the robust (Huber)
   point-to-plane distances of projective correspondences, within a distance gate that shrinks from
   `DepthIcpConfig.gates`. The result is the corrected pose, or the input pose with a reason when there is too
@@ -44,8 +46,8 @@ EDGE_FRACTION = 0.05  # a pixel whose neighbours' depth differs by more than thi
 class DepthIcpConfig:
     query_stride: int = 8  # query depth pixels used: every 8th of 640x480 (4.8k points)
     # Mapping views aligned against: the ones that see the most of the query. Chosen on the validation queries
-    # of both redkitchen maps (docs/benchmarks.md): 2 better than 3, 4 or 6 on the 50-frame map (more views
-    # bring in the given poses' drift between distant frames), the same within 0.1 cm / 0.05° on 10 frames.
+    # of both redkitchen maps (docs/benchmarks.md): 2 better than 1, 3, 4 or 6 on the 50-frame map (more views
+    # bring in the given poses' drift between distant frames); on 10 frames 0.06-0.16 cm behind 3 or 4.
     views: int = 2
     # Correspondence distance gates in map units: metres, as every map made with sensor depth is metric.
     gates: tuple[float, ...] = (0.10, 0.05, 0.03)
