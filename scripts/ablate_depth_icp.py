@@ -22,7 +22,7 @@ from bench_localize import query_half
 from logs.datasets import load_dataset
 from logs.datasets.images import load_frame_depth
 from logs.depth_icp import DepthIcpConfig, grid_views, refine_with_depth
-from logs.evaluate import pose_errors
+from logs.evaluate import evaluate, pose_errors
 from logs.mapdir import Map
 
 START = "GN RGB-D no ICP"
@@ -55,30 +55,38 @@ def main() -> None:
     frames = load_dataset(
         Path(m.info.dataset_path), m.info.dataset_format, **m.info.dataset_options
     ).by_name()
+    names = sorted(start)
+    halves = {name: query_half(name, position) for position, name in enumerate(names)}
+    truth = {name: frames[name].cam_from_world for name in names}
+    before = {name: np.asarray(start[name]) for name in names}
     for text in args.variants:
         config = parse_variant(text)
-        rows = []
-        for position, name in enumerate(sorted(start)):
-            frame, pose = frames[name], np.asarray(start[name])
-            result = refine_with_depth(
-                views, grid.stride, load_frame_depth(frame), frame.intrinsics, pose, config
-            )
-            before = pose_errors(pose, frame.cam_from_world)
-            after = pose_errors(result.cam_from_world, frame.cam_from_world)
-            rows.append((query_half(name, position), 100 * before[0], before[1], 100 * after[0], after[1]))
+        after = {}
+        for name in names:
+            frame = frames[name]
+            result = refine_with_depth(views, load_frame_depth(frame), frame.intrinsics, before[name], config)
+            after[name] = result.cam_from_world
             if args.per_query:
+                (t0, r0), (t1, r1) = (
+                    pose_errors(before[name], truth[name]),
+                    pose_errors(after[name], truth[name]),
+                )
                 print(
-                    f"{name} {rows[-1][0]:10} {rows[-1][1]:6.2f} cm {before[1]:5.2f}° -> {rows[-1][3]:6.2f} cm "
-                    f"{after[1]:5.2f}° applied={result.applied} views={result.views} "
-                    f"n={result.correspondences} rms={100 * result.rms_residual:.2f} cm {result.reason or ''}"
+                    f"{name} {halves[name]:10} {100 * t0:6.2f} cm {r0:5.2f}° -> {100 * t1:6.2f} cm {r1:5.2f}° "
+                    f"applied={result.applied} views={result.views} n={result.correspondences} "
+                    f"rms={100 * result.rms_residual:.2f} cm {result.reason or ''}"
                 )
         parts = []
         for half in ("validation", "report", "all"):
-            e = np.array([r[1:] for r in rows if half == "all" or r[0] == half])
-            recall = 100 * np.mean((e[:, 2] < 5) & (e[:, 3] < 5))
+            subset = [n for n in names if half == "all" or halves[n] == half]
+            e0, e1 = (
+                evaluate({n: est[n] for n in subset}, {n: truth[n] for n in subset})
+                for est in (before, after)
+            )
             parts.append(
-                f"{half} {np.median(e[:, 0]):.2f} cm / {np.median(e[:, 1]):.2f}° -> "
-                f"{np.median(e[:, 2]):.2f} cm / {np.median(e[:, 3]):.2f}° ({recall:.0f} % at 5 cm, 5°)"
+                f"{half} {100 * e0.median_translation_m:.2f} cm / {e0.median_rotation_deg:.2f}° -> "
+                f"{100 * e1.median_translation_m:.2f} cm / {e1.median_rotation_deg:.2f}° "
+                f"({100 * e1.recall['5cm_5deg']:.0f} % at 5 cm, 5°)"
             )
         print(f"[{text or 'defaults'}] " + " | ".join(parts), flush=True)
 

@@ -11,7 +11,7 @@ import pytest
 
 from logs.datasets import load_dataset
 from logs.datasets.images import load_frame_depth
-from logs.depth_icp import DepthGrid, grid_views, refine_with_depth
+from logs.depth_icp import DepthGrid, DepthIcpConfig, grid_views, refine_with_depth
 from logs.errors import MapFormatError
 from logs.evaluate import pose_errors
 from logs.geometry import exp_se3
@@ -41,9 +41,7 @@ def test_icp_brings_a_query_three_centimetres_off_back_to_its_true_pose(grid, fr
     frame = frames[query]
     start = exp_se3(np.array([0.02, -0.015, 0.015, 0.01, -0.02, 0.015])) @ frame.cam_from_world
     assert pose_errors(start, frame.cam_from_world)[0] > 0.029
-    result = refine_with_depth(
-        _views(grid, frames), grid.stride, load_frame_depth(frame), frame.intrinsics, start
-    )
+    result = refine_with_depth(_views(grid, frames), load_frame_depth(frame), frame.intrinsics, start)
     assert result.applied, result.reason
     t_err, r_err = pose_errors(result.cam_from_world, frame.cam_from_world)
     # The sensor depth and the given poses agree to a few millimetres between frames 10 apart.
@@ -55,22 +53,16 @@ def test_icp_brings_a_query_three_centimetres_off_back_to_its_true_pose(grid, fr
 def test_icp_keeps_the_pose_and_says_why_when_the_query_sees_nothing_the_views_saw(grid, frames):
     frame = frames["frame-000010"]
     away = exp_se3(np.array([0.0, 0.0, 0.0, 0.0, np.pi, 0.0])) @ frame.cam_from_world  # turned around
-    result = refine_with_depth(
-        _views(grid, frames), grid.stride, load_frame_depth(frame), frame.intrinsics, away
-    )
+    result = refine_with_depth(_views(grid, frames), load_frame_depth(frame), frame.intrinsics, away)
     assert not result.applied and "overlap" in result.reason
     np.testing.assert_array_equal(result.cam_from_world, away)
 
 
 def test_icp_refuses_a_correction_larger_than_its_limit(grid, frames):
-    from logs.depth_icp import DepthIcpConfig
-
     frame = frames["frame-000010"]
     start = exp_se3(np.array([0.02, -0.015, 0.015, 0.0, 0.0, 0.0])) @ frame.cam_from_world
     strict = DepthIcpConfig(max_translation_fraction=0.001)  # 2 mm at 2 m: the 2.9 cm needed is refused
-    result = refine_with_depth(
-        _views(grid, frames), grid.stride, load_frame_depth(frame), frame.intrinsics, start, strict
-    )
+    result = refine_with_depth(_views(grid, frames), load_frame_depth(frame), frame.intrinsics, start, strict)
     assert not result.applied and "exceeds" in result.reason
     np.testing.assert_array_equal(result.cam_from_world, start)
 

@@ -15,7 +15,7 @@ Contract:
   ``depth_grid.npz`` atomically; `DepthGrid.load(path)` checks every array (`MapFormatError` naming the file).
 - `grid_views(grid, poses)`: the grid's views with their given poses and intrinsics from map.json (a view
   map.json does not have, or a grid of the wrong size, is a `MapFormatError`).
-- `refine_with_depth(views, stride, depth, intrinsics, cam_from_world, config)`: the query's depth (its own
+- `refine_with_depth(views, depth, intrinsics, cam_from_world, config)`: the query's depth (its own
   colour grid, metres) sampled every `DepthIcpConfig.query_stride` pixels, placed with ``cam_from_world``; the
   `DepthIcpConfig.views` mapping views that see most of it; then Gauss-Newton on the robust (Huber)
   point-to-plane distances of projective correspondences, within a distance gate that shrinks from
@@ -36,7 +36,7 @@ from logs.datasets.base import Frame, Intrinsics
 from logs.datasets.images import load_frame_depth
 from logs.errors import InputError, MapFormatError
 from logs.fileio import atomic_path, read_npz
-from logs.geometry import camera_center, invert, rotation_angle
+from logs.geometry import camera_center, exp_so3, invert, rotation_angle
 from logs.mapdir import DEPTH_GRID
 
 EDGE_FRACTION = 0.05  # a pixel whose neighbours' depth differs by more than this fraction is on an edge
@@ -70,9 +70,10 @@ class DepthAlignment:
     moved: float = 0.0  # camera-centre correction (map units)
     moved_deg: float = 0.0
 
-    def to_dict(self) -> dict:
+    def record(self) -> dict:
+        """What was done, for the diagnostics (the pose is the refinement's own, when applied)."""
         out = asdict(self)
-        out["cam_from_world"] = np.asarray(self.cam_from_world).tolist()
+        del out["cam_from_world"]
         return out
 
 
@@ -191,6 +192,7 @@ class GridView:
     name: str
     cam_from_world: np.ndarray
     intrinsics: Intrinsics
+    stride: int  # the grid's samples are the pixels stride·i + stride//2 of the colour grid
     depth: np.ndarray
     normals: np.ndarray
 
@@ -212,13 +214,11 @@ def grid_views(grid: DepthGrid, poses: dict[str, tuple[np.ndarray, Intrinsics]])
                 f"{DEPTH_GRID}: view {name!r} is {depth.shape}, its {k.width}x{k.height} image at stride "
                 f"{grid.stride} gives {expected}"
             )
-        views.append(GridView(name, np.asarray(pose, dtype=np.float64), k, depth, normals))
+        views.append(GridView(name, np.asarray(pose, dtype=np.float64), k, grid.stride, depth, normals))
     return views
 
 
-def _associate(
-    view: GridView, stride: int, world: np.ndarray, gate: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _associate(view: GridView, world: np.ndarray, gate: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Projective correspondences of world points in one view: (indices into ``world``, the view's surface
     points and unit normals in the world), those within ``gate`` of their point."""
     r, t = view.cam_from_world[:3, :3], view.cam_from_world[:3, 3]
@@ -226,7 +226,7 @@ def _associate(
     z = cam[:, 2]
     front = z > 1e-9
     zs = np.where(front, z, 1.0)
-    k = view.intrinsics
+    k, stride = view.intrinsics, view.stride
     # Pixel-centre coordinates are index + 0.5; the grid's samples sit at index stride·i + stride//2.
     u = k.fx * cam[:, 0] / zs + k.cx - 0.5
     v = k.fy * cam[:, 1] / zs + k.cy - 0.5
@@ -248,17 +248,8 @@ def _associate(
     return idx, (q_cam - t) @ r, n_cam @ r
 
 
-def _so3_exp(w: np.ndarray) -> np.ndarray:
-    th = float(np.linalg.norm(w))
-    k = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
-    if th < 1e-12:
-        return np.eye(3) + k
-    return np.eye(3) + np.sin(th) / th * k + (1.0 - np.cos(th)) / th**2 * k @ k
-
-
 def refine_with_depth(
     views: Sequence[GridView],
-    stride: int,
     depth: np.ndarray,
     intrinsics: Intrinsics,
     cam_from_world: np.ndarray,
@@ -281,7 +272,7 @@ def refine_with_depth(
     world_from_cam = invert(start)
     world = cam_points @ world_from_cam[:3, :3].T + world_from_cam[:3, 3]
     # The views that see the most of the query at the widest gate.
-    counts = [len(_associate(v, stride, world, config.gates[0])[0]) for v in views]
+    counts = [len(_associate(v, world, config.gates[0])[0]) for v in views]
     order = sorted(range(len(views)), key=lambda i: (-counts[i], i))[: config.views]
     chosen = [views[i] for i in order if counts[i] > 0]
     names = [v.name for v in chosen]
@@ -291,7 +282,7 @@ def refine_with_depth(
     for gate in config.gates:
         for _ in range(config.iterations_per_gate):
             world = cam_points @ world_from_cam[:3, :3].T + world_from_cam[:3, 3]
-            found = [_associate(v, stride, world, gate) for v in chosen]
+            found = [_associate(v, world, gate) for v in chosen]
             idx = np.concatenate([f[0] for f in found])
             if len(idx) < config.min_correspondences:
                 return refused(
@@ -308,7 +299,7 @@ def refine_with_depth(
             hess = (jac * weight[:, None]).T @ jac
             hess += 1e-9 * np.trace(hess) * np.eye(6)
             step = np.linalg.solve(hess, -(jac * weight[:, None]).T @ residual)
-            rot = _so3_exp(step[:3])
+            rot = exp_so3(step[:3])
             update = np.eye(4)
             update[:3, :3], update[:3, 3] = rot, step[3:]
             world_from_cam = update @ world_from_cam

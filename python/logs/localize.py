@@ -47,6 +47,7 @@ from logs.datasets.base import Frame, Intrinsics
 from logs.datasets.images import (
     IMAGE_SUFFIXES,
     decode_image,
+    downscale_depth,
     load_color,
     load_frame_depth,
     strip_image_suffix,
@@ -175,12 +176,10 @@ class Localizer:
                 [v.name for v in views], [v.pose() for v in views], [v.map_cam_from_world for v in views]
             )
         self.depth_views: list[GridView] | None = None  # what the query's depth is aligned to (ICP)
-        self.depth_stride = 1
         if self.config.refine and self.config.use_depth and self.config.depth_icp:
             grid = self.map.depth_grid()
             if grid is not None:
                 self.depth_views = grid_views(grid, {v.name: (v.pose(), v.intrinsics) for v in views})
-                self.depth_stride = grid.stride
 
     def settings(self) -> dict:
         """What a result depends on besides the query: the map (its path and map.json) and the settings."""
@@ -243,11 +242,12 @@ class Localizer:
         done). ``query``: the frame's colour image at the refinement resolution and its intrinsics, when the
         caller has loaded them already."""
         color, intrinsics = query if query is not None else load_color(frame, self.downscale)
-        depth = None
+        depth = full_depth = None
         if self.config.use_depth:
             if frame.depth_path is None:
                 raise InputError(f"{frame.name}: --depth needs query depth, the dataset has none for it")
-            depth = load_frame_depth(frame, self.downscale)
+            full_depth = load_frame_depth(frame)  # read once: the ICP uses it whole, refinement downscaled
+            depth = downscale_depth(full_depth, self.downscale)
         keypoints = np.asarray(coarse.inlier_keypoints, dtype=np.float32) / self.downscale
         options = self.config.refine_options or _core.RefineOptions(optimizer=self.config.refiner)
         result = _core.refine_pose(
@@ -278,11 +278,11 @@ class Localizer:
             aligned, info = self.anchors.align_pose(refined)
             out["cam_from_world"] = aligned
             out["alignment"] = {"applied": True} | asdict(info)
-        if self.config.use_depth:
-            out["depth_icp"] = self._depth_icp(frame, out)
+        if full_depth is not None:
+            out["depth_icp"] = self._depth_icp(frame, full_depth, out)
         return out
 
-    def _depth_icp(self, frame: Frame, out: dict) -> dict:
+    def _depth_icp(self, frame: Frame, depth: np.ndarray, out: dict) -> dict:
         """ICP of the query's depth from the refined (aligned) pose, which it replaces when applied; the
         record of what was done."""
         if not self.config.depth_icp:
@@ -294,17 +294,11 @@ class Localizer:
             }
         t0 = time.perf_counter()
         result = refine_with_depth(
-            self.depth_views,
-            self.depth_stride,
-            load_frame_depth(frame),
-            frame.intrinsics,
-            np.asarray(out["cam_from_world"], dtype=np.float64),
+            self.depth_views, depth, frame.intrinsics, np.asarray(out["cam_from_world"], dtype=np.float64)
         )
         if result.applied:
             out["cam_from_world"] = result.cam_from_world
-        record = result.to_dict()
-        del record["cam_from_world"]  # the refinement's own, when applied
-        return record | {"seconds": time.perf_counter() - t0}
+        return result.record() | {"seconds": time.perf_counter() - t0}
 
 
 def query_frames_from_dataset(path: Path, fmt: str, query_list: Path | None, info: MapInfo) -> list[Frame]:

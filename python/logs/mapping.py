@@ -526,12 +526,12 @@ def build_map(
     timings["sfm"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    grid_views = 0
+    depth_grid_views = 0
     if config.depth == "sensor":  # what `logs localize --depth` aligns the query's depth to
         grid = DepthGrid.from_frames(mapping)
         if grid.names:
             grid.save(work)
-            grid_views = len(grid.names)
+            depth_grid_views = len(grid.names)
     timings["depth_grid"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -603,7 +603,7 @@ def build_map(
             "num_gaussians": len(gaussians),
             "num_sfm_points": model.num_points,
             "num_map_depth_points": map_points,
-            "num_depth_grid_views": grid_views,
+            "num_depth_grid_views": depth_grid_views,
             "num_mapping": len(mapping),
         },
     )

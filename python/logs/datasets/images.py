@@ -160,11 +160,7 @@ def load_depth(path: Path, depth_scale: float, downscale: float = 1.0) -> np.nda
         invalid |= raw == 65535
     depth = np.where(invalid, 0.0, raw.astype(np.float64) / depth_scale).astype(np.float32)
     depth[depth < 0] = 0.0
-    height, width = depth.shape
-    size = _target_size(width, height, downscale)
-    if size != (width, height):
-        depth = cv2.resize(depth, size, interpolation=cv2.INTER_NEAREST_EXACT)
-    return np.ascontiguousarray(depth, dtype=np.float32)
+    return downscale_depth(depth, downscale)
 
 
 def _check_depth_type(raw: np.ndarray, path: Path) -> np.ndarray:
@@ -196,8 +192,14 @@ def load_frame_depth(frame: Frame, downscale: float = 1.0) -> np.ndarray:
             raise DatasetError(f"{frame.depth_path}: {e}") from None
     elif depth.shape != (color.height, color.width):
         depth = cv2.resize(depth, (color.width, color.height), interpolation=cv2.INTER_NEAREST_EXACT)
-    size = _target_size(color.width, color.height, downscale)
-    if size != (color.width, color.height):
+    return downscale_depth(depth, downscale)
+
+
+def downscale_depth(depth: np.ndarray, downscale: float) -> np.ndarray:
+    """A depth map [H, W] downscaled by ``downscale`` (nearest neighbour: no depth mixed across edges), float32."""
+    height, width = depth.shape
+    size = _target_size(width, height, downscale)
+    if size != (width, height):
         depth = cv2.resize(depth, size, interpolation=cv2.INTER_NEAREST_EXACT)
     return np.ascontiguousarray(depth, dtype=np.float32)
 
