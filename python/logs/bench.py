@@ -16,8 +16,11 @@ Contract:
   forward + `RenderResult.backward_pose`; the cotangents are fixed-seed noise on colour (±1) and depth (±0.1).
   ``refine_iteration_ms`` = per refiner ("gauss-newton", "adam"), one iteration of `_core.refine_pose` at
   full resolution (one pyramid level) against the image rendered at the pose, from 2 cm / 1° away:
-  the median over runs of (time of a call with 3 iterations − time of a call with 0) / the iterations the
-  call ran (JSON null when the refiner had nothing to optimise: too little of the image covered).
+  the median over runs of (time of a call with 6 iterations − time of a call with 3) / the difference of the
+  iterations they ran. Both calls pay the same fixed costs: the level's setup, the first render, and
+  Gauss-Newton's covariance, which reuses the last step's normal equations. A call with no iteration pays
+  for the covariance's own Jacobian pass, so a difference against it would undercount Gauss-Newton by that
+  pass. JSON null when the refiner had nothing to optimise (too little of the image covered).
 - ``--threads T`` runs the core on T threads (`_core.set_num_threads`; restored afterwards); the default is
   the core's current count. Results do not depend on it, only the times do.
 - Prints a table; ``--json OUT`` also writes the numbers with the settings (scene, N, size, intrinsics,
@@ -123,9 +126,9 @@ def _scene(args: argparse.Namespace, camera: _core.Camera, pose: np.ndarray) -> 
 def _refine_iteration_ms(
     gaussians: _core.Gaussians, camera: _core.Camera, query: np.ndarray, init: np.ndarray, runs: int
 ) -> dict[str, tuple[float | None, int]]:
-    """Per refiner: the median over runs of (time of a call with `REFINE_ITERATIONS` iterations − time of a
-    call with none) / iterations run, and the iterations; (None, 0) when the refiner had nothing to
-    optimise (an empty mask: too little of the image is covered)."""
+    """Per refiner: the median over runs of (time of a call with 2·`REFINE_ITERATIONS` iterations − time of a
+    call with `REFINE_ITERATIONS`) / the difference of the iterations they ran, and that difference; (None,
+    0) when the refiner had nothing to optimise (an empty mask: too little of the image is covered)."""
     out: dict[str, tuple[float | None, int]] = {}
     for optimizer in REFINERS:
 
@@ -137,13 +140,14 @@ def _refine_iteration_ms(
             result = _core.refine_pose(gaussians, camera, query, init, options=options)
             return (time.perf_counter() - start) * 1e3, result.iterations
 
-        call(REFINE_ITERATIONS)  # warm-up
+        call(2 * REFINE_ITERATIONS)  # warm-up
         per_iteration, iterations = [], 0
         for _ in range(runs):
-            base, _ = call(0)
-            full, iterations = call(REFINE_ITERATIONS)
+            short, short_iterations = call(REFINE_ITERATIONS)
+            long, long_iterations = call(2 * REFINE_ITERATIONS)
+            iterations = long_iterations - short_iterations
             if iterations > 0:
-                per_iteration.append((full - base) / iterations)
+                per_iteration.append((long - short) / iterations)
         out[optimizer] = (statistics.median(per_iteration), iterations) if per_iteration else (None, 0)
     return out
 
