@@ -1,6 +1,7 @@
 """The ICP of an RGB-D query's depth against the mapping views' depth (`logs.depth_icp`), on real redkitchen
-frames: it brings a perturbed query back to its true pose, refuses what it cannot align, and its file is
-checked; `logs localize --depth` applies it and records what it did."""
+frames: it brings a perturbed query back to its true pose, refuses what it cannot align, is the plain numpy
+loop below (the core runs it), and its file is checked; `logs localize --depth` applies it and records what it
+did."""
 
 from __future__ import annotations
 
@@ -11,10 +12,18 @@ import pytest
 
 from logs.datasets import load_dataset
 from logs.datasets.images import load_frame_depth
-from logs.depth_icp import DepthGrid, DepthIcpConfig, grid_views, refine_with_depth
+from logs.depth_icp import (
+    CONVERGED_STEP,
+    DepthGrid,
+    DepthIcpConfig,
+    GridView,
+    grid_views,
+    normals_and_points,
+    refine_with_depth,
+)
 from logs.errors import MapFormatError
 from logs.evaluate import pose_errors
-from logs.geometry import exp_se3
+from logs.geometry import exp_se3, exp_so3, invert
 from logs.localize import LocalizeConfig, Localizer
 from logs.mapdir import DEPTH_GRID, Map
 
@@ -34,6 +43,118 @@ def grid(frames):
 
 def _views(grid, frames):
     return grid_views(grid, {n: (frames[n].cam_from_world, frames[n].intrinsics) for n in grid.names})
+
+
+def _associate(view: GridView, world: np.ndarray, gate: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Projective correspondences of world points in one view (logs_core::icp's contract, read plainly): the
+    indices into ``world``, the view's surface points and unit normals in the world, within ``gate``."""
+    r, t = view.cam_from_world[:3, :3], view.cam_from_world[:3, 3]
+    cam = world @ r.T + t
+    z = cam[:, 2]
+    front = z > 1e-9
+    zs = np.where(front, z, 1.0)
+    k, stride = view.intrinsics, view.stride
+    u = k.fx * cam[:, 0] / zs + k.cx - 0.5
+    v = k.fy * cam[:, 1] / zs + k.cy - 0.5
+    h, w = view.depth.shape
+    j = np.rint((u - stride // 2) / stride)
+    i = np.rint((v - stride // 2) / stride)
+    inside = front & (j >= 0) & (j < w) & (i >= 0) & (i < h)
+    idx = np.flatnonzero(inside)
+    ii, jj = i[idx].astype(np.intp), j[idx].astype(np.intp)
+    zq = view.depth[ii, jj].astype(np.float64)
+    has = zq > 0
+    idx, ii, jj, zq = idx[has], ii[has], jj[has], zq[has]
+    px, py = jj * stride + stride // 2 + 0.5, ii * stride + stride // 2 + 0.5
+    q_cam = np.stack([(px - k.cx) / k.fx * zq, (py - k.cy) / k.fy * zq, zq], axis=1)
+    near = np.linalg.norm(cam[idx] - q_cam, axis=1) < gate
+    idx, q_cam = idx[near], q_cam[near]
+    n_cam = view.normals[ii[near], jj[near]].astype(np.float64)
+    return idx, (q_cam - t) @ r, n_cam @ r
+
+
+def icp_plain(
+    views: list[GridView], cam_points: np.ndarray, start: np.ndarray, config: DepthIcpConfig
+) -> dict:
+    """The ICP loop of logs_core::icp in numpy, step by step as its contract says."""
+    depth_scale = float(np.median(cam_points[:, 2]))
+    world_from_cam = invert(start)
+    world = cam_points @ world_from_cam[:3, :3].T + world_from_cam[:3, 3]
+    counts = [len(_associate(v, world, config.gates[0])[0]) for v in views]
+    order = sorted(range(len(views)), key=lambda i: (-counts[i], i))[: config.views]
+    chosen = [i for i in order if counts[i] > 0]
+    if sum(counts[i] for i in order) < config.min_correspondences:
+        return {"status": "too_little_overlap", "views": chosen}
+    iterations, rms, used = 0, 0.0, 0
+    for gate in config.gates:
+        for _ in range(config.iterations_per_gate):
+            world = cam_points @ world_from_cam[:3, :3].T + world_from_cam[:3, 3]
+            found = [_associate(views[i], world, gate) for i in chosen]
+            idx = np.concatenate([f[0] for f in found])
+            if len(idx) < config.min_correspondences:
+                return {"status": "too_few_correspondences", "views": chosen, "iterations": iterations}
+            p, q, n = world[idx], np.concatenate([f[1] for f in found]), np.concatenate([f[2] for f in found])
+            residual = np.einsum("ij,ij->i", p - q, n)
+            sigma = max(1.4826 * float(np.median(np.abs(residual))), 1e-6 * gate)
+            weight = 1.0 / np.maximum(1.0, np.abs(residual) / (config.huber * sigma))
+            jac = np.hstack([np.cross(p, n), n])
+            hess = (jac * weight[:, None]).T @ jac
+            hess += 1e-9 * np.trace(hess) * np.eye(6)
+            step = np.linalg.solve(hess, -(jac * weight[:, None]).T @ residual)
+            update = np.eye(4)
+            update[:3, :3], update[:3, 3] = exp_so3(step[:3]), step[3:]
+            world_from_cam = update @ world_from_cam
+            iterations += 1
+            used, rms = len(idx), float(np.sqrt(np.sum(weight * residual**2) / np.sum(weight)))
+            if (
+                np.linalg.norm(step[3:]) < CONVERGED_STEP * depth_scale
+                and np.linalg.norm(step[:3]) < CONVERGED_STEP
+            ):
+                break
+    return {
+        "status": "aligned",
+        "views": chosen,
+        "cam_from_world": invert(world_from_cam),
+        "iterations": iterations,
+        "correspondences": used,
+        "rms_residual": rms,
+    }
+
+
+@pytest.mark.parametrize(
+    ("query", "offset"),
+    [
+        ("frame-000010", [0.02, -0.015, 0.015, 0.01, -0.02, 0.015]),
+        ("frame-000030", [-0.01, 0.02, -0.03, -0.02, 0.01, 0.0]),
+        ("frame-000050", [0.04, 0.0, 0.02, 0.0, 0.03, -0.02]),
+    ],
+)
+def test_the_cores_icp_is_the_plain_numpy_loop(grid, frames, query, offset):
+    frame = frames[query]
+    start = exp_se3(np.array(offset)) @ frame.cam_from_world
+    config = DepthIcpConfig()
+    points, _ = normals_and_points(load_frame_depth(frame), frame.intrinsics, config.query_stride)
+    cam_points = points.reshape(-1, 3)
+    cam_points = cam_points[cam_points[:, 2] > 0]
+    views = _views(grid, frames)
+    plain = icp_plain(views.views, cam_points, start, config)
+    core = views.core.align(
+        cam_points,
+        start,
+        views=config.views,
+        gates=list(config.gates),
+        iterations_per_gate=config.iterations_per_gate,
+        min_correspondences=config.min_correspondences,
+        huber=config.huber,
+        converged_translation=CONVERGED_STEP * float(np.median(cam_points[:, 2])),
+        converged_rotation=CONVERGED_STEP,
+    )
+    assert (core.status, core.views) == (plain["status"], plain["views"]) == ("aligned", plain["views"])
+    assert (core.iterations, core.correspondences) == (plain["iterations"], plain["correspondences"])
+    assert core.iterations > 3 and core.correspondences > 1000
+    # The same sums in another order: f64 rounding apart.
+    np.testing.assert_allclose(core.cam_from_world, plain["cam_from_world"], atol=1e-9)
+    assert core.rms_residual == pytest.approx(plain["rms_residual"], rel=1e-9)
 
 
 @pytest.mark.parametrize("query", ["frame-000010", "frame-000030"])

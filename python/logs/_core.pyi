@@ -37,6 +37,8 @@ __all__ = [
     "mvs_depth",
     "mvs_depth_all",
     "mvs_filter",
+    "DepthViews",
+    "IcpResult",
 ]
 
 __version__: str
@@ -544,3 +546,52 @@ def mvs_filter(
     """The consistency filter alone, on maps computed before (e.g. by mvs_depth). One (depth, confidence) per
     view."""
     ...
+
+@final
+class DepthViews:
+    """Mapping views' depth [h,w] and unit normals [h,w,3] (float32, camera frame) at every `stride`-th pixel
+    (`stride·i + stride // 2`) of their colour images, with those images' cameras and `cam_from_world` [4,4]."""
+
+    def __new__(
+        cls,
+        depths: Sequence[npt.ArrayLike],
+        normals: Sequence[npt.ArrayLike],
+        cameras: Sequence[Camera],
+        poses: Sequence[npt.ArrayLike],
+        stride: int,
+    ) -> DepthViews: ...
+    def __len__(self) -> int: ...
+    def align(
+        self,
+        points: npt.ArrayLike,
+        cam_from_world: npt.ArrayLike,
+        *,
+        views: int,
+        gates: Sequence[float],
+        iterations_per_gate: int,
+        min_correspondences: int,
+        huber: float,
+        converged_translation: float,
+        converged_rotation: float,
+    ) -> IcpResult:
+        """Point-to-plane ICP of `points` [N,3] (the query's camera frame) from `cam_from_world` (logs_core::icp)."""
+
+@final
+class IcpResult:
+    @property
+    def status(self) -> str:
+        """ "aligned", "too_little_overlap" or "too_few_correspondences"."""
+    @property
+    def found(self) -> int | None: ...
+    @property
+    def gate(self) -> float | None: ...
+    @property
+    def cam_from_world(self) -> npt.NDArray[np.float64]: ...
+    @property
+    def views(self) -> list[int]: ...
+    @property
+    def iterations(self) -> int: ...
+    @property
+    def correspondences(self) -> int: ...
+    @property
+    def rms_residual(self) -> float: ...

@@ -14,13 +14,15 @@ Contract:
   resolution depth's neighbours), 0 where the depth is missing or at a depth edge. `save(map_dir)` writes
   ``depth_grid.npz`` atomically; `DepthGrid.load(path)` checks every array (`MapFormatError` naming the file).
 - `grid_views(grid, poses)`: the grid's views with their given poses and intrinsics from map.json (a view
-  map.json does not have, or a grid of the wrong size, is a `MapFormatError`).
+  map.json does not have, or a grid of the wrong size, is a `MapFormatError`), also handed to the core once
+  (`_core.DepthViews`), which runs the ICP.
 - `refine_with_depth(views, depth, intrinsics, cam_from_world, config)`: the query's depth (its own
   colour grid, metres) sampled every `DepthIcpConfig.query_stride` pixels, placed with ``cam_from_world``; the
   `DepthIcpConfig.views` mapping views that see most of it; then Gauss-Newton on the robust (Huber)
   point-to-plane distances of projective correspondences, within a distance gate that shrinks from
-  `DepthIcpConfig.gates`. The result is the corrected pose, or the input pose with a reason when there is too
-  little overlap or the correction is larger than a refinement step can be trusted to be.
+  `DepthIcpConfig.gates` (`logs_core::icp`, whose contract says exactly how). The result is the corrected
+  pose, or the input pose with a reason when there is too little overlap or the correction is larger than a
+  refinement step can be trusted to be.
 """
 
 from __future__ import annotations
@@ -32,14 +34,18 @@ from pathlib import Path
 
 import numpy as np
 
+from logs import _core
 from logs.datasets.base import Frame, Intrinsics
 from logs.datasets.images import load_frame_depth
 from logs.errors import InputError, MapFormatError
 from logs.fileio import atomic_path, read_npz
-from logs.geometry import camera_center, exp_so3, invert, rotation_angle
+from logs.geometry import camera_center, camera_of, rotation_angle
 from logs.mapdir import DEPTH_GRID
 
 EDGE_FRACTION = 0.05  # a pixel whose neighbours' depth differs by more than this fraction is on an edge
+# A gate's iterations stop at a step below this (radians, and this fraction of the query's median depth):
+# far below the sensor's noise (0.1 mm at 2 m, 0.003°).
+CONVERGED_STEP = 5e-5
 
 
 @dataclass
@@ -197,7 +203,18 @@ class GridView:
     normals: np.ndarray
 
 
-def grid_views(grid: DepthGrid, poses: dict[str, tuple[np.ndarray, Intrinsics]]) -> list[GridView]:
+@dataclass(frozen=True)
+class GridViews:
+    """A map's grid views, and the same views held by the core for the ICP (built once per map)."""
+
+    views: list[GridView]
+    core: _core.DepthViews
+
+    def __len__(self) -> int:
+        return len(self.views)
+
+
+def grid_views(grid: DepthGrid, poses: dict[str, tuple[np.ndarray, Intrinsics]]) -> GridViews:
     """The grid's views with their pose and intrinsics (``poses``: by name, from map.json)."""
     missing = [n for n in grid.names if n not in poses]
     if missing:
@@ -215,41 +232,18 @@ def grid_views(grid: DepthGrid, poses: dict[str, tuple[np.ndarray, Intrinsics]])
                 f"{grid.stride} gives {expected}"
             )
         views.append(GridView(name, np.asarray(pose, dtype=np.float64), k, grid.stride, depth, normals))
-    return views
-
-
-def _associate(view: GridView, world: np.ndarray, gate: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Projective correspondences of world points in one view: (indices into ``world``, the view's surface
-    points and unit normals in the world), those within ``gate`` of their point."""
-    r, t = view.cam_from_world[:3, :3], view.cam_from_world[:3, 3]
-    cam = world @ r.T + t
-    z = cam[:, 2]
-    front = z > 1e-9
-    zs = np.where(front, z, 1.0)
-    k, stride = view.intrinsics, view.stride
-    # Pixel-centre coordinates are index + 0.5; the grid's samples sit at index stride·i + stride//2.
-    u = k.fx * cam[:, 0] / zs + k.cx - 0.5
-    v = k.fy * cam[:, 1] / zs + k.cy - 0.5
-    h, w = view.depth.shape
-    j = np.rint((u - stride // 2) / stride)
-    i = np.rint((v - stride // 2) / stride)
-    inside = front & (j >= 0) & (j < w) & (i >= 0) & (i < h)
-    idx = np.flatnonzero(inside)
-    ii, jj = i[idx].astype(np.intp), j[idx].astype(np.intp)
-    zq = view.depth[ii, jj].astype(np.float64)
-    has = zq > 0
-    idx, ii, jj, zq = idx[has], ii[has], jj[has], zq[has]
-    px, py = jj * stride + stride // 2 + 0.5, ii * stride + stride // 2 + 0.5
-    q_cam = np.stack([(px - k.cx) / k.fx * zq, (py - k.cy) / k.fy * zq, zq], axis=1)
-    near = np.linalg.norm(cam[idx] - q_cam, axis=1) < gate
-    idx, q_cam = idx[near], q_cam[near]
-    n_cam = view.normals[ii[near], jj[near]].astype(np.float64)
-    # Back to the world: q = Rᵀ(q_cam − t), n = Rᵀ n_cam.
-    return idx, (q_cam - t) @ r, n_cam @ r
+    core = _core.DepthViews(
+        [v.depth for v in views],
+        [v.normals for v in views],
+        [camera_of(v.intrinsics) for v in views],
+        [v.cam_from_world for v in views],
+        grid.stride,
+    )
+    return GridViews(views, core)
 
 
 def refine_with_depth(
-    views: Sequence[GridView],
+    views: GridViews,
     depth: np.ndarray,
     intrinsics: Intrinsics,
     cam_from_world: np.ndarray,
@@ -269,46 +263,26 @@ def refine_with_depth(
     if len(cam_points) < config.min_correspondences:
         return refused(f"the query depth has {len(cam_points)} usable samples")
     depth_scale = float(np.median(cam_points[:, 2]))
-    world_from_cam = invert(start)
-    world = cam_points @ world_from_cam[:3, :3].T + world_from_cam[:3, 3]
-    # The views that see the most of the query at the widest gate.
-    counts = [len(_associate(v, world, config.gates[0])[0]) for v in views]
-    order = sorted(range(len(views)), key=lambda i: (-counts[i], i))[: config.views]
-    chosen = [views[i] for i in order if counts[i] > 0]
-    names = [v.name for v in chosen]
-    if sum(counts[i] for i in order) < config.min_correspondences:
+    found = views.core.align(
+        cam_points,
+        start,
+        views=config.views,
+        gates=list(config.gates),
+        iterations_per_gate=config.iterations_per_gate,
+        min_correspondences=config.min_correspondences,
+        huber=config.huber,
+        converged_translation=CONVERGED_STEP * depth_scale,
+        converged_rotation=CONVERGED_STEP,
+    )
+    names = [views.views[i].name for i in found.views]
+    if found.status == "too_little_overlap":
         return refused("too little overlap with the mapping views' depth", views=names)
-    iterations, rms, used = 0, 0.0, 0
-    for gate in config.gates:
-        for _ in range(config.iterations_per_gate):
-            world = cam_points @ world_from_cam[:3, :3].T + world_from_cam[:3, 3]
-            found = [_associate(v, world, gate) for v in chosen]
-            idx = np.concatenate([f[0] for f in found])
-            if len(idx) < config.min_correspondences:
-                return refused(
-                    f"{len(idx)} correspondences within {gate:g}", views=names, iterations=iterations
-                )
-            p = world[idx]
-            q = np.concatenate([f[1] for f in found])
-            n = np.concatenate([f[2] for f in found])
-            residual = np.einsum("ij,ij->i", p - q, n)
-            sigma = max(1.4826 * float(np.median(np.abs(residual))), 1e-6 * gate)
-            weight = 1.0 / np.maximum(1.0, np.abs(residual) / (config.huber * sigma))
-            # Left perturbation of world_from_cam: p ← exp(ω) p + τ, d(residual)/d(ω, τ) = (p × n, n).
-            jac = np.hstack([np.cross(p, n), n])
-            hess = (jac * weight[:, None]).T @ jac
-            hess += 1e-9 * np.trace(hess) * np.eye(6)
-            step = np.linalg.solve(hess, -(jac * weight[:, None]).T @ residual)
-            rot = exp_so3(step[:3])
-            update = np.eye(4)
-            update[:3, :3], update[:3, 3] = rot, step[3:]
-            world_from_cam = update @ world_from_cam
-            iterations += 1
-            used, rms = len(idx), float(np.sqrt(np.sum(weight * residual**2) / np.sum(weight)))
-            # Converged at this gate: the step is far below the sensor's noise (0.1 mm at 2 m, 0.003°).
-            if np.linalg.norm(step[3:]) < 5e-5 * depth_scale and np.linalg.norm(step[:3]) < 5e-5:
-                break
-    result = invert(world_from_cam)
+    if found.status == "too_few_correspondences":
+        return refused(
+            f"{found.found} correspondences within {found.gate:g}", views=names, iterations=found.iterations
+        )
+    result = np.asarray(found.cam_from_world, dtype=np.float64)
+    used, iterations, rms = found.correspondences, found.iterations, found.rms_residual
     moved = float(np.linalg.norm(camera_center(result) - camera_center(start)))
     moved_deg = float(np.degrees(rotation_angle(result[:3, :3] @ start[:3, :3].T)))
     stats = {"views": names, "correspondences": used, "iterations": iterations, "rms_residual": rms}

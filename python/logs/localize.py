@@ -53,7 +53,7 @@ from logs.datasets.images import (
     strip_image_suffix,
 )
 from logs.datasets.split import read_name_list
-from logs.depth_icp import GridView, grid_views, refine_with_depth
+from logs.depth_icp import GridViews, grid_views, refine_with_depth
 from logs.diagnostics import FORMAT as DIAGNOSTICS_FORMAT
 from logs.diagnostics import CoarseRecord, DiagnosticsRecord, read_diagnostics, write_diagnostics
 from logs.errors import InputError
@@ -175,7 +175,7 @@ class Localizer:
             self.anchors = Anchors(
                 [v.name for v in views], [v.pose() for v in views], [v.map_cam_from_world for v in views]
             )
-        self.depth_views: list[GridView] | None = None  # what the query's depth is aligned to (ICP)
+        self.depth_views: GridViews | None = None  # what the query's depth is aligned to (ICP)
         if self.config.refine and self.config.use_depth and self.config.depth_icp:
             grid = self.map.depth_grid()
             if grid is not None:

@@ -22,6 +22,7 @@ pub mod error;
 pub mod fastmath;
 pub mod gaussians;
 pub mod grad;
+pub mod icp;
 pub mod image;
 pub mod jacobian;
 pub mod loss;

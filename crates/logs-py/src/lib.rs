@@ -5,7 +5,7 @@
 //!
 //! Files, each using only files before it here (no import cycles): `arrays`, `error` (numpy, exceptions);
 //! `convert` (`Camera`, poses); `pool` (threads); `gaussians`; `render`; `refine` (with the progress
-//! `Callback` that `train` shares); `train`; `mvs`.
+//! `Callback` that `train` shares); `train`; `mvs`; `icp`.
 
 use pyo3::prelude::*;
 
@@ -13,6 +13,7 @@ mod arrays;
 mod convert;
 mod error;
 mod gaussians;
+mod icp;
 mod mvs;
 mod pool;
 mod refine;
@@ -33,5 +34,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     train::register(m)?;
     refine::register(m)?;
     mvs::register(m)?;
+    icp::register(m)?;
     Ok(())
 }
