@@ -17,6 +17,7 @@ from logs.depth_icp import (
     DepthGrid,
     DepthIcpConfig,
     GridView,
+    checked_views,
     grid_views,
     normals_and_points,
     refine_with_depth,
@@ -137,7 +138,8 @@ def test_the_cores_icp_is_the_plain_numpy_loop(grid, frames, query, offset):
     cam_points = points.reshape(-1, 3)
     cam_points = cam_points[cam_points[:, 2] > 0]
     views = _views(grid, frames)
-    plain = icp_plain(views.views, cam_points, start, config)
+    poses = {n: (frames[n].cam_from_world, frames[n].intrinsics) for n in grid.names}
+    plain = icp_plain(checked_views(grid, poses), cam_points, start, config)
     core = views.core.align(
         cam_points,
         start,

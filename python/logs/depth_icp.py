@@ -14,8 +14,8 @@ Contract:
   resolution depth's neighbours), 0 where the depth is missing or at a depth edge. `save(map_dir)` writes
   ``depth_grid.npz`` atomically; `DepthGrid.load(path)` checks every array (`MapFormatError` naming the file).
 - `grid_views(grid, poses)`: the grid's views with their given poses and intrinsics from map.json (a view
-  map.json does not have, or a grid of the wrong size, is a `MapFormatError`), also handed to the core once
-  (`_core.DepthViews`), which runs the ICP.
+  map.json does not have, or a grid of the wrong size, is a `MapFormatError`), handed to the core once
+  (`_core.DepthViews`), which runs the ICP; `checked_views` the same as `GridView`s, without the core.
 - `refine_with_depth(views, depth, intrinsics, cam_from_world, config)`: the query's depth (its own
   colour grid, metres) sampled every `DepthIcpConfig.query_stride` pixels, placed with ``cam_from_world``; the
   `DepthIcpConfig.views` mapping views that see most of it; then Gauss-Newton on the robust (Huber)
@@ -205,17 +205,31 @@ class GridView:
 
 @dataclass(frozen=True)
 class GridViews:
-    """A map's grid views, and the same views held by the core for the ICP (built once per map)."""
+    """A map's grid views as the core holds them for the ICP (built once per map), and their names."""
 
-    views: list[GridView]
+    names: list[str]
     core: _core.DepthViews
 
     def __len__(self) -> int:
-        return len(self.views)
+        return len(self.names)
 
 
 def grid_views(grid: DepthGrid, poses: dict[str, tuple[np.ndarray, Intrinsics]]) -> GridViews:
-    """The grid's views with their pose and intrinsics (``poses``: by name, from map.json)."""
+    """The grid's views with their pose and intrinsics (``poses``: by name, from map.json), handed to the core
+    (which keeps the only copy of their depth)."""
+    views = checked_views(grid, poses)
+    core = _core.DepthViews(
+        [v.depth for v in views],
+        [v.normals for v in views],
+        [camera_of(v.intrinsics) for v in views],
+        [v.cam_from_world for v in views],
+        grid.stride,
+    )
+    return GridViews([v.name for v in views], core)
+
+
+def checked_views(grid: DepthGrid, poses: dict[str, tuple[np.ndarray, Intrinsics]]) -> list[GridView]:
+    """The grid's views with their pose and intrinsics, each checked against map.json."""
     missing = [n for n in grid.names if n not in poses]
     if missing:
         raise MapFormatError(f"{DEPTH_GRID}: view {missing[0]!r} is not a mapping view of map.json")
@@ -232,14 +246,7 @@ def grid_views(grid: DepthGrid, poses: dict[str, tuple[np.ndarray, Intrinsics]])
                 f"{grid.stride} gives {expected}"
             )
         views.append(GridView(name, np.asarray(pose, dtype=np.float64), k, grid.stride, depth, normals))
-    core = _core.DepthViews(
-        [v.depth for v in views],
-        [v.normals for v in views],
-        [camera_of(v.intrinsics) for v in views],
-        [v.cam_from_world for v in views],
-        grid.stride,
-    )
-    return GridViews(views, core)
+    return views
 
 
 def refine_with_depth(
@@ -274,7 +281,7 @@ def refine_with_depth(
         converged_translation=CONVERGED_STEP * depth_scale,
         converged_rotation=CONVERGED_STEP,
     )
-    names = [views.views[i].name for i in found.views]
+    names = [views.names[i] for i in found.views]
     if found.status == "too_little_overlap":
         return refused("too little overlap with the mapping views' depth", views=names)
     if found.status == "too_few_correspondences":
