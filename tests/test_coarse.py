@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from redkitchen_frames import AVAILABLE, MISSING_REASON, half_size_frame
 
+from logs import _core
 from logs.coarse import CoarseConfig, CoarseLocalizer, _Attempt
 from logs.errors import InputError
 from logs.evaluate import pose_errors
@@ -131,12 +132,20 @@ def test_failure_reasons_name_the_stage(setup):
     assert (result.status, result.reason, result.cam_from_world) == ("failed", "pnp_failed", None)
 
 
-def test_localization_is_deterministic(setup):
+@pytest.mark.parametrize("threads", [1, 3])
+def test_localization_is_deterministic_whatever_the_thread_count(setup, threads):
+    # The mapping images are matched on the core's threads at once (one image per thread).
     map_dir, _, queries = setup
     a = CoarseLocalizer.load(map_dir).localize_frame(queries[0])
-    b = CoarseLocalizer.load(map_dir).localize_frame(queries[0])
+    previous = _core.set_num_threads(threads)
+    try:
+        b = CoarseLocalizer.load(map_dir).localize_frame(queries[0])
+    finally:
+        _core.set_num_threads(previous)
     np.testing.assert_array_equal(a.cam_from_world, b.cam_from_world)
     assert a.retrieved == b.retrieved and a.num_inliers == b.num_inliers
+    np.testing.assert_array_equal(a.inlier_keypoints, b.inlier_keypoints)
+    assert a.attempts == b.attempts
 
 
 def test_query_size_must_match_intrinsics(setup):

@@ -13,8 +13,9 @@ Contract of `CoarseLocalizer.localize(image, intrinsics)`:
      directly or through other retrieved images, form a place); places are tried in order of size (most
      retrieved images first; ties by best retrieval rank) and the one whose pose has the most inliers wins
      (mode ``"retrieval"``).
-3. Matching (`match_mutual_nn`, once per query and mapping image, on one BLAS thread so that no idle BLAS
-   worker spins beside the refinement that follows: `single_threaded_blas`): each match whose mapping keypoint has a
+3. Matching (`match_mutual_nn`, once per query and mapping image; the images to be matched on the core's
+   threads at once, each on one BLAS thread so that no idle BLAS worker spins beside the refinement that follows:
+   `single_threaded_blas`): each match whose mapping keypoint has a
    triangulated point gives a 2D-3D correspondence (duplicates removed; with ``match_triangulated_only`` the
    query is matched only to those keypoints: faster, ratio test against fewer competitors). PnP-RANSAC with
    ``ransac_max_error`` px (12, the authors' value) and non-linear refinement on the inliers
@@ -39,12 +40,15 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Iterable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
 import pycolmap
 
+from . import _core
 from .datasets.base import Frame, Intrinsics
 from .errors import InputError
 from .features import (
@@ -198,6 +202,7 @@ class CoarseLocalizer:
         t0 = time.perf_counter()
         mode = "exhaustive" if len(names) <= cfg.exhaustive_max_images else "retrieval"
         if mode == "exhaustive":
+            cache.prefetch(range(len(names)))
             counts = np.array([len(cache.of(i)) for i in range(len(names))])
             ranked = [int(i) for i in np.argsort(-counts, kind="stable") if counts[i] > 0]
             retrieved = [names[i] for i in ranked[: cfg.top_k]]
@@ -211,6 +216,7 @@ class CoarseLocalizer:
             t0 = time.perf_counter()
             places = self.covisibility_clusters(ranked)
             timings["clustering"] = time.perf_counter() - t0
+            cache.prefetch(ranked)  # every place is tried, so every retrieved image is matched
 
         camera = colmap_camera(intrinsics)
         best: _Attempt | None = None
@@ -392,25 +398,42 @@ class _Correspondences:
     def of(self, image: int) -> np.ndarray:
         """``[M, 2]`` int64 (query keypoint, 3D point id) pairs with mapping image ``image``."""
         if image not in self._pairs:
-            t0 = time.perf_counter()
-            loc = self.localizer
-            descriptors = loc.features[loc.model.image_names[image]].descriptors
-            point_of_keypoint = loc._point_of_keypoint[image]
-            with single_threaded_blas():
-                if loc.config.match_triangulated_only:
-                    candidates = np.flatnonzero(point_of_keypoint >= 0)
-                    matches = match_mutual_nn(
-                        self.query.descriptors, descriptors[candidates], ratio=loc.config.ratio
-                    )
-                    matches[:, 1] = candidates[matches[:, 1]]
-                else:
-                    matches = match_mutual_nn(self.query.descriptors, descriptors, ratio=loc.config.ratio)
-            point_ids = point_of_keypoint[matches[:, 1]]
-            has_point = point_ids >= 0
-            self._pairs[image] = np.stack([matches[has_point, 0], point_ids[has_point]], axis=1)
-            self.num_matches[image] = len(matches)
-            self.timings["matching"] += time.perf_counter() - t0
+            self.prefetch([image])
         return self._pairs[image]
+
+    def prefetch(self, images: Iterable[int]) -> None:
+        """Match the query with each of ``images`` not matched yet, on the core's threads at once: one image
+        per thread, each on one BLAS thread (numpy releases the GIL in the products and most of the rest), so
+        the result is each image's own, whatever the thread count."""
+        todo = [i for i in dict.fromkeys(images) if i not in self._pairs]
+        if not todo:
+            return
+        t0 = time.perf_counter()
+        workers = min(len(todo), _core.num_threads())
+        with single_threaded_blas():
+            if workers == 1:
+                found = [self._match(i) for i in todo]
+            else:
+                with ThreadPoolExecutor(max_workers=workers) as pool:
+                    found = list(pool.map(self._match, todo))
+        for image, (pairs, num_matches) in zip(todo, found, strict=True):
+            self._pairs[image], self.num_matches[image] = pairs, num_matches
+        self.timings["matching"] += time.perf_counter() - t0
+
+    def _match(self, image: int) -> tuple[np.ndarray, int]:
+        """The (query keypoint, 3D point id) pairs with mapping image ``image`` and the number of matches."""
+        loc = self.localizer
+        descriptors = loc.features[loc.model.image_names[image]].descriptors
+        point_of_keypoint = loc._point_of_keypoint[image]
+        if loc.config.match_triangulated_only:
+            candidates = np.flatnonzero(point_of_keypoint >= 0)
+            matches = match_mutual_nn(self.query.descriptors, descriptors[candidates], ratio=loc.config.ratio)
+            matches[:, 1] = candidates[matches[:, 1]]
+        else:
+            matches = match_mutual_nn(self.query.descriptors, descriptors, ratio=loc.config.ratio)
+        point_ids = point_of_keypoint[matches[:, 1]]
+        has_point = point_ids >= 0
+        return np.stack([matches[has_point, 0], point_ids[has_point]], axis=1), len(matches)
 
 
 def pnp_ransac(
