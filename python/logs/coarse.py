@@ -164,6 +164,16 @@ class CoarseLocalizer:
             )
         self._point_of_keypoint = model.point_of_keypoint([len(features[n]) for n in model.image_names])
         self._points_of_image = model.points_of_images()
+        # The matching threads, kept from query to query (starting them took 5 ms a query).
+        self._pool: tuple[int, ThreadPoolExecutor] | None = None
+
+    def matching_pool(self, workers: int) -> ThreadPoolExecutor:
+        """A pool of ``workers`` threads for matching, made again when the core's thread count changed."""
+        if self._pool is None or self._pool[0] != workers:
+            if self._pool is not None:
+                self._pool[1].shutdown()
+            self._pool = (workers, ThreadPoolExecutor(max_workers=workers, thread_name_prefix="logs-match"))
+        return self._pool[1]
 
     @staticmethod
     def load(map_dir: str | os.PathLike[str], config: CoarseConfig | None = None) -> CoarseLocalizer:
@@ -409,13 +419,12 @@ class _Correspondences:
         if not todo:
             return
         t0 = time.perf_counter()
-        workers = min(len(todo), _core.num_threads())
+        workers = _core.num_threads()
         with single_threaded_blas():
-            if workers == 1:
+            if workers == 1 or len(todo) == 1:
                 found = [self._match(i) for i in todo]
             else:
-                with ThreadPoolExecutor(max_workers=workers) as pool:
-                    found = list(pool.map(self._match, todo))
+                found = list(self.localizer.matching_pool(workers).map(self._match, todo))
         for image, (pairs, num_matches) in zip(todo, found, strict=True):
             self._pairs[image], self.num_matches[image] = pairs, num_matches
         self.timings["matching"] += time.perf_counter() - t0
