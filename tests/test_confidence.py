@@ -74,10 +74,29 @@ def test_uncertain_poses_stay_out_of_the_pose_file_unless_kept(tmp_path):
         writer.add(_result("a", STATUS_OK, 0.0))
         writer.add(_result("b", STATUS_UNCERTAIN, 1.0))
         writer.add(QueryResult("c", STATUS_FAILED, "no_matches", None, None, None, {}, confidence=0.0))
+        writer.flush()
         assert sorted(read_poses(out)) == expected
         records = {r["name"]: r for r in json.loads(diag.read_text())["queries"]}
         assert records["b"]["status"] == STATUS_UNCERTAIN and records["b"]["cam_from_world"] is not None
         assert records["b"]["confidence"] == 0.5
+
+
+def test_the_writer_waits_while_rewriting_is_dear_and_flush_writes_what_it_left(tmp_path):
+    out, diag = tmp_path / "poses.txt", tmp_path / "diag.json"
+    writer = ResultWriter(out, diag, {"config": {}}, ["a", "b", "c"])
+    writer.add(_result("a", STATUS_OK, 0.0))  # the first rewrite is always due
+    assert sorted(read_poses(out)) == ["a"]
+    writer.write_every_cost = 1e12  # as if a rewrite cost far more than the time a query takes
+    writer.add(_result("b", STATUS_OK, 1.0))
+    writer.add(_result("c", STATUS_OK, 2.0))
+    assert sorted(read_poses(out)) == ["a"], "not rewritten after every query"
+    assert [r["name"] for r in json.loads(diag.read_text())["queries"]] == ["a"]
+    writer.flush()
+    assert sorted(read_poses(out)) == ["a", "b", "c"]
+    assert [r["name"] for r in json.loads(diag.read_text())["queries"]] == ["a", "b", "c"]
+    writer.write_every_cost = 0.0  # cheap rewrites: after every query, as on batches of a few hundred
+    writer.add(_result("c", STATUS_OK, 3.0))
+    assert read_poses(out)["c"][0, 3] == 3.0
 
 
 def test_eval_counts_an_uncertain_pose_as_a_failure_unless_accepted(tmp_path):

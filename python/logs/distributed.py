@@ -527,6 +527,7 @@ def localize_on_ray(
             bar.set_postfix(counts, workers=len(stats.hosts), replaced=stats.replaced_workers)
     finally:
         bar.close()
+        writer.flush()  # the results the writer has not rewritten yet (it waits as the batch grows)
         for actor in actors.values():
             with contextlib.suppress(Exception):
                 ray.kill(actor, no_restart=True)

@@ -17,8 +17,11 @@ it), which corrects what the map gets wrong between its views; the diagnostics s
 Outputs: the pose file (`name qw qx qy qz tx ty tz`, cam_from_world, sorted by name) and the diagnostics, a
 JSON object (`logs.diagnostics`, the schema `logs eval` reads too: the map, the settings, and a ``queries``
 list of per-query records: status, reason, retrieved images, inliers, coarse and final pose, costs, iterations,
-covariance, time per stage). Both are rewritten atomically after every query (`ResultWriter`), so they are
-valid at every moment and an interrupted batch keeps what it finished; ``--resume`` (with ``--diagnostics``)
+covariance, time per stage). Both are rewritten atomically as queries finish (`ResultWriter`): after a query
+whenever the time since the last rewrite is at least `WRITE_EVERY_COST` times what that rewrite took (after every
+query on batches of a few hundred; a rewrite of 1000 queries' diagnostics takes 0.7 s), and at the end, also of
+an interrupted batch (Ctrl-C, SIGTERM). So they are valid at every moment and an interrupted batch keeps what
+it finished (a killed process loses at most the queries since the last rewrite); ``--resume`` (with ``--diagnostics``)
 skips the queries already recorded, after checking that the map and settings are the ones they were made with.
 Every query image is read and checked before the first query runs.
 """
@@ -358,9 +361,17 @@ def check_query_inputs(frames: Sequence[Frame], use_depth: bool) -> None:
             load_frame_depth(frame)
 
 
+# Both files are rewritten whole, so a rewrite costs more as the batch grows (measured: 0.06 s with 50
+# queries' diagnostics, 0.7 s with 1000, 2.7 s with 5000). After every query that would be quadratic in the
+# batch; a rewrite waits until this many times its cost has passed since the last, so rewriting takes at most
+# about a tenth of the time.
+WRITE_EVERY_COST = 10.0
+
+
 class ResultWriter:
-    """The pose file and diagnostics of one batch, rewritten atomically after every query (valid at every
-    moment), with the records of an earlier run of the same batch when resuming."""
+    """The pose file and diagnostics of one batch, rewritten atomically as results arrive (valid at every
+    moment), with the records of an earlier run of the same batch when resuming. `add` rewrites them when
+    `WRITE_EVERY_COST` times the last rewrite's time has passed since it; `flush` writes what `add` left."""
 
     def __init__(
         self,
@@ -377,6 +388,10 @@ class ResultWriter:
         self.written = {STATUS_OK, STATUS_UNCERTAIN} if keep_uncertain else {STATUS_OK}
         self.order = {name: i for i, name in enumerate(names)}
         self.records: dict[str, DiagnosticsRecord] = {}
+        self.write_every_cost = WRITE_EVERY_COST
+        self._pending = False  # records added since the last rewrite
+        self._written_at = -float("inf")  # time.perf_counter() at the end of the last rewrite
+        self._write_seconds = 0.0  # what it took
         if resume:
             if diagnostics is None:
                 raise InputError("--resume needs --diagnostics: the record of which queries are done")
@@ -410,9 +425,17 @@ class ResultWriter:
 
     def add(self, result: QueryResult) -> None:
         self.records[result.name] = result.record()
-        self.write()
+        self._pending = True
+        if time.perf_counter() - self._written_at >= self.write_every_cost * self._write_seconds:
+            self.write()
+
+    def flush(self) -> None:
+        """Rewrite the files if a result was added since they were last written."""
+        if self._pending:
+            self.write()
 
     def write(self) -> None:
+        start = time.perf_counter()
         poses = {
             name: r.cam_from_world
             for name, r in self.records.items()
@@ -421,6 +444,9 @@ class ResultWriter:
         write_poses(self.out, poses)
         if self.diagnostics is not None:
             write_diagnostics(self.diagnostics, self.settings, self.sorted_records())
+        self._pending = False
+        self._written_at = time.perf_counter()
+        self._write_seconds = self._written_at - start
 
     def sorted_records(self) -> list[DiagnosticsRecord]:
         return sorted(self.records.values(), key=lambda r: self.order.get(r.name, len(self.order)))
@@ -429,20 +455,26 @@ class ResultWriter:
 def localize_all(
     localizer: Localizer, frames: list[Frame], writer: ResultWriter | None = None
 ) -> list[QueryResult]:
-    """Localize ``frames`` in order; with a ``writer``, each result is written as soon as it is known and the
-    queries it already holds are skipped."""
+    """Localize ``frames`` in order; with a ``writer``, each result is handed to it as soon as it is known
+    (and written by the end, also when interrupted), and the queries it already holds are skipped."""
     results = []
     todo = [f for f in frames if writer is None or not writer.done(f.name)]
     counts = {STATUS_UNCERTAIN: 0, STATUS_FAILED: 0}
-    with tqdm(todo, desc="localize", unit="query", initial=len(frames) - len(todo), total=len(frames)) as bar:
-        for frame in bar:
-            result = localizer.localize_frame(frame)
-            results.append(result)
-            if result.status in counts:
-                counts[result.status] += 1
-            if writer is not None:
-                writer.add(result)
-            bar.set_postfix(counts)
+    try:
+        with tqdm(
+            todo, desc="localize", unit="query", initial=len(frames) - len(todo), total=len(frames)
+        ) as bar:
+            for frame in bar:
+                result = localizer.localize_frame(frame)
+                results.append(result)
+                if result.status in counts:
+                    counts[result.status] += 1
+                if writer is not None:
+                    writer.add(result)
+                bar.set_postfix(counts)
+    finally:
+        if writer is not None:
+            writer.flush()
     return results
 
 
