@@ -21,7 +21,7 @@ Batch localization (`localize_on_ray`, ``logs localize ... --ray``):
 - The dispatcher keeps every ready actor busy with one query at a time (the next one is submitted as soon as
   its previous result arrives, so the batch balances itself), and hands each result to the same `ResultWriter`
   as the single-machine run, in the order they finish: the writer sorts, so the pose file and the diagnostics
-  are the single-machine run's (apart from the timings) and are rewritten atomically after every query.
+  are the single-machine run's (apart from the timings) and are rewritten atomically as it does (and at the end).
 - A worker that dies (its process or node lost: `RayActorError`, `WorkerCrashedError`, `ObjectLostError`) is
   replaced by a new actor, placed wherever Ray finds room, and its query goes back to the queue; results are
   keyed by query name, so each query is written exactly once. A query whose worker dies ``max_attempts``
