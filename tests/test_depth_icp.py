@@ -17,9 +17,10 @@ from logs.depth_icp import (
     DepthGrid,
     DepthIcpConfig,
     GridView,
+    align_points,
     checked_views,
     grid_views,
-    normals_and_points,
+    query_points,
     refine_with_depth,
 )
 from logs.errors import MapFormatError
@@ -134,23 +135,10 @@ def test_the_cores_icp_is_the_plain_numpy_loop(grid, frames, query, offset):
     frame = frames[query]
     start = exp_se3(np.array(offset)) @ frame.cam_from_world
     config = DepthIcpConfig()
-    points, _ = normals_and_points(load_frame_depth(frame), frame.intrinsics, config.query_stride)
-    cam_points = points.reshape(-1, 3)
-    cam_points = cam_points[cam_points[:, 2] > 0]
-    views = _views(grid, frames)
+    cam_points = query_points(load_frame_depth(frame), frame.intrinsics, config.query_stride)
     poses = {n: (frames[n].cam_from_world, frames[n].intrinsics) for n in grid.names}
     plain = icp_plain(checked_views(grid, poses), cam_points, start, config)
-    core = views.core.align(
-        cam_points,
-        start,
-        views=config.views,
-        gates=list(config.gates),
-        iterations_per_gate=config.iterations_per_gate,
-        min_correspondences=config.min_correspondences,
-        huber=config.huber,
-        converged_translation=CONVERGED_STEP * float(np.median(cam_points[:, 2])),
-        converged_rotation=CONVERGED_STEP,
-    )
+    core = align_points(_views(grid, frames), cam_points, start, config)
     assert (core.status, core.views) == (plain["status"], plain["views"]) == ("aligned", plain["views"])
     assert (core.iterations, core.correspondences) == (plain["iterations"], plain["correspondences"])
     assert core.iterations > 3 and core.correspondences > 1000

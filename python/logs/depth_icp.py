@@ -249,6 +249,30 @@ def checked_views(grid: DepthGrid, poses: dict[str, tuple[np.ndarray, Intrinsics
     return views
 
 
+def query_points(depth: np.ndarray, intrinsics: Intrinsics, stride: int) -> np.ndarray:
+    """``[N, 3]`` camera-frame points of a query's depth at every ``stride``-th pixel where it has a sample."""
+    points, _ = normals_and_points(depth, intrinsics, stride)
+    cam_points = points.reshape(-1, 3)
+    return cam_points[cam_points[:, 2] > 0]
+
+
+def align_points(
+    views: GridViews, cam_points: np.ndarray, cam_from_world: np.ndarray, config: DepthIcpConfig
+) -> _core.IcpResult:
+    """The core's ICP of ``cam_points`` (`query_points`) from ``cam_from_world`` with ``config``'s settings."""
+    return views.core.align(
+        cam_points,
+        cam_from_world,
+        views=config.views,
+        gates=list(config.gates),
+        iterations_per_gate=config.iterations_per_gate,
+        min_correspondences=config.min_correspondences,
+        huber=config.huber,
+        converged_translation=CONVERGED_STEP * float(np.median(cam_points[:, 2])),
+        converged_rotation=CONVERGED_STEP,
+    )
+
+
 def refine_with_depth(
     views: GridViews,
     depth: np.ndarray,
@@ -260,9 +284,7 @@ def refine_with_depth(
     against the mapping views' depth grid; see the module docstring."""
     config = config or DepthIcpConfig()
     start = np.asarray(cam_from_world, dtype=np.float64)
-    points, _ = normals_and_points(depth, intrinsics, config.query_stride)
-    cam_points = points.reshape(-1, 3)
-    cam_points = cam_points[cam_points[:, 2] > 0]
+    cam_points = query_points(depth, intrinsics, config.query_stride)
 
     def refused(reason: str, **extra: object) -> DepthAlignment:
         return DepthAlignment(False, reason, start, **extra)  # type: ignore[arg-type]
@@ -270,17 +292,7 @@ def refine_with_depth(
     if len(cam_points) < config.min_correspondences:
         return refused(f"the query depth has {len(cam_points)} usable samples")
     depth_scale = float(np.median(cam_points[:, 2]))
-    found = views.core.align(
-        cam_points,
-        start,
-        views=config.views,
-        gates=list(config.gates),
-        iterations_per_gate=config.iterations_per_gate,
-        min_correspondences=config.min_correspondences,
-        huber=config.huber,
-        converged_translation=CONVERGED_STEP * depth_scale,
-        converged_rotation=CONVERGED_STEP,
-    )
+    found = align_points(views, cam_points, start, config)
     names = [views.names[i] for i in found.views]
     if found.status == "too_little_overlap":
         return refused("too little overlap with the mapping views' depth", views=names)
