@@ -413,8 +413,8 @@ class _Correspondences:
 
     def prefetch(self, images: Iterable[int]) -> None:
         """Match the query with each of ``images`` not matched yet, on the core's threads at once: one image
-        per thread, each on one BLAS thread (numpy releases the GIL in the products and most of the rest), so
-        the result is each image's own, whatever the thread count."""
+        per thread, each on one BLAS thread (numpy's products release the GIL), so the result is each image's
+        own, whatever the thread count."""
         todo = [i for i in dict.fromkeys(images) if i not in self._pairs]
         if not todo:
             return

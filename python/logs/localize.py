@@ -18,8 +18,8 @@ Outputs: the pose file (`name qw qx qy qz tx ty tz`, cam_from_world, sorted by n
 JSON object (`logs.diagnostics`, the schema `logs eval` reads too: the map, the settings, and a ``queries``
 list of per-query records: status, reason, retrieved images, inliers, coarse and final pose, costs, iterations,
 covariance, time per stage). Both are rewritten atomically as queries finish (`ResultWriter`): after a query
-whenever the time since the last rewrite is at least `WRITE_EVERY_COST` times what that rewrite took (after every
-query on batches of a few hundred; a rewrite of 1000 queries' diagnostics takes 0.7 s), and at the end, also of
+whenever the time since the last rewrite is at least `WRITE_EVERY_COST` times what that rewrite took (after
+almost every query on a batch of 50; a rewrite of 1000 queries' diagnostics takes 0.7 s), and at the end, also of
 an interrupted batch (Ctrl-C, SIGTERM). So they are valid at every moment and an interrupted batch keeps what
 it finished (a killed process loses at most the queries since the last rewrite); ``--resume`` (with ``--diagnostics``)
 skips the queries already recorded, after checking that the map and settings are the ones they were made with.
