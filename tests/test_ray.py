@@ -107,7 +107,9 @@ def test_localize_on_ray_writes_the_single_machine_pose_file_and_diagnostics(
     ray_options = ["--ray", "--ray-workers", "2", "--ray-files", files, "--limit", str(limit)]
     assert cli.main(localize_argv(world4, tmp_path, *ray_options)) == 0
     out = capsys.readouterr()
-    assert f"files {files}" in out.out and "2 workers" in out.out, out.out
+    # Both workers are asked for; a worker that starts after the other has done every query takes none
+    # (seen with 2 queries on a loaded machine), so only "of 2" is certain.
+    assert f"files {files}" in out.out and "of 2 workers" in out.out, out.out
     assert ("shipping the map" in out.err) == (files == "ship")
     document = json.loads((tmp_path / "diag.json").read_text())
     assert_same_as_single(single, read_poses(tmp_path / "poses.txt"), document, QUERIES[:limit])

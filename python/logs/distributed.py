@@ -590,7 +590,9 @@ def localize_with_args(
         stats = localize_on_ray(frames, localizer.config, writer, localizer.map_dir, options)
     if stats.hosts:
         print(
-            f"ray: {stats.queries} queries on {len(stats.hosts)} workers ({len(set(stats.hosts))} node(s), "
+            # A worker that starts after the others have done every query takes none: say so.
+            f"ray: {stats.queries} queries on {len(stats.hosts)} of {stats.workers} workers "
+            f"({len(set(stats.hosts))} node(s), "
             f"{options.cpus_per_worker} CPU / {max(stats.threads)} core thread(s) each, files {stats.files}) "
             f"in {stats.wall_s:.1f} s; {stats.replaced_workers} workers replaced, {stats.retried_queries} "
             "queries retried"

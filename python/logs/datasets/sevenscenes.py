@@ -24,7 +24,9 @@ Conventions:
   `datasets.images.load_frame_depth` resamples the depth onto the colour grid taking the two cameras to share
   their centre: measured on redkitchen, depth maps of frames 20 apart agree within 2 cm on 80 % of the pixels
   at f = 585 against 64 % at the colour camera's 525, and a constant colour-from-depth offset estimated from
-  the SfM tracks is below 1 cm / 0.2°. Read unregistered, depth edges sit up to 33 px off the colour edges.
+  the SfM tracks is below 1 cm / 0.2°; fitted to the colour frames' SIFT matches it explains none of the
+  poses' epipolar error (`scripts/epipolar_consistency.py --offset`), so the colour frames keep the given
+  poses. Read unregistered, depth edges sit up to 33 px off the colour edges.
 """
 
 from __future__ import annotations
