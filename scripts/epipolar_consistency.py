@@ -29,17 +29,10 @@ from scipy.optimize import least_squares
 
 from logs.datasets import load_dataset
 from logs.features import extract_sift, match_mutual_nn, read_grey
-from logs.geometry import exp_so3, invert, skew
+from logs.geometry import exp_so3, invert, make_pose, skew
+from logs.sfm import sampson_distance
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "7scenes-redkitchen"
-
-
-def sampson(fundamental: np.ndarray, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
-    """|Sampson distance| (px) of matches `x1 ↔ x2` (`[N, 2]`) under `x2ᵀ F x1 = 0`."""
-    h1, h2 = np.c_[x1, np.ones(len(x1))], np.c_[x2, np.ones(len(x2))]
-    f_x1, ft_x2 = h1 @ fundamental.T, h2 @ fundamental
-    residual = np.sum(h2 * f_x1, axis=1)
-    return np.abs(residual) / np.sqrt(f_x1[:, 0] ** 2 + f_x1[:, 1] ** 2 + ft_x2[:, 0] ** 2 + ft_x2[:, 1] ** 2)
 
 
 def fundamental_of(cam2_from_cam1: np.ndarray, k_inv: np.ndarray) -> np.ndarray:
@@ -47,9 +40,7 @@ def fundamental_of(cam2_from_cam1: np.ndarray, k_inv: np.ndarray) -> np.ndarray:
 
 
 def offset_pose(x: np.ndarray) -> np.ndarray:
-    pose = np.eye(4)
-    pose[:3, :3], pose[:3, 3] = exp_so3(x[3:]), x[:3]
-    return pose
+    return make_pose(exp_so3(x[3:]), x[:3])
 
 
 def main() -> None:
@@ -62,7 +53,7 @@ def main() -> None:
     frames = sorted(dataset.frames, key=lambda f: f.name)
     numbers = {int(f.name.split("-")[1]): n for n, f in enumerate(frames)}
     intr = frames[0].intrinsics
-    k = np.array([[intr.fx, 0.0, intr.cx], [0.0, intr.fy, intr.cy], [0.0, 0.0, 1.0]])
+    k = intr.matrix()
     k_inv = np.linalg.inv(k)
     features = [extract_sift(read_grey(f.image_path)) for f in frames]
 
@@ -88,7 +79,7 @@ def main() -> None:
         t, t_inv = offset_pose(offset), invert(offset_pose(offset))
         return np.concatenate(
             [
-                sampson(fundamental_of(t @ poses[j] @ invert(poses[i]) @ t_inv, k_inv), x_i, x_j)
+                sampson_distance(fundamental_of(t @ poses[j] @ invert(poses[i]) @ t_inv, k_inv), x_i, x_j)
                 for _, i, j, x_i, x_j in chosen
             ]
         )
@@ -113,7 +104,7 @@ def main() -> None:
             except cv2.error:  # a degenerate sample in OpenCV's five-point solver
                 continue
             if essential is not None and essential.shape == (3, 3):
-                own.append(sampson(k_inv.T @ essential @ k_inv, x_i, x_j))
+                own.append(sampson_distance(k_inv.T @ essential @ k_inv, x_i, x_j))
         with_offset = f"{np.median(given(offset, chosen)):.2f} px" if offset is not None else "–"
         print(
             f"| {gap} | {len(chosen)} | {sum(len(p[3]) for p in chosen)} | {np.median(np.concatenate(own)):.2f} px "
