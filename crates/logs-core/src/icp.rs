@@ -20,7 +20,7 @@
 //!   thread (a query has a few thousand points). The result does not depend on the thread count.
 //!   `tests/test_depth_icp.py` holds the numpy twin this is compared with.
 
-use nalgebra::{Matrix3, Matrix6, Rotation3, Vector3, Vector6};
+use nalgebra::{Matrix6, Rotation3, Vector3, Vector6};
 use rayon::prelude::*;
 
 use crate::camera::Camera;
@@ -124,19 +124,6 @@ pub struct IcpResult {
     pub rms_residual: f64,
 }
 
-/// A world-frame pose as a rotation and a translation, updated on the left.
-#[derive(Clone, Copy)]
-struct Rigid {
-    rotation: Matrix3<f64>,
-    translation: Vector3<f64>,
-}
-
-impl Rigid {
-    fn apply(&self, p: &Vector3<f64>) -> Vector3<f64> {
-        self.rotation * p + self.translation
-    }
-}
-
 /// The correspondences of `world` points in `view` within `gate`: appended to `out` as (point index, surface
 /// point, normal), both in the world; returns how many.
 fn associate(view: &DepthView, world: &[Vector3<f64>], gate: f64, out: Option<&mut Vec<Match>>) -> usize {
@@ -212,9 +199,8 @@ pub fn align(
     if points_cam.iter().any(|p| !p.iter().all(|v| v.is_finite())) {
         return Err(input_error!("the query's depth points must be finite"));
     }
-    let start = cam_from_world.inverse();
-    let mut world_from_cam = Rigid { rotation: start.rotation, translation: start.translation };
-    let mut world: Vec<Vector3<f64>> = points_cam.iter().map(|p| world_from_cam.apply(p)).collect();
+    let mut world_from_cam = cam_from_world.inverse();
+    let mut world: Vec<Vector3<f64>> = points_cam.iter().map(|p| world_from_cam.transform_point(p)).collect();
     // Ranking projects every point into every view (a map's worth of views): in parallel, each count its own.
     let counts: Vec<usize> = views.par_iter().map(|v| associate(v, &world, options.gates[0], None)).collect();
     let mut order: Vec<usize> = (0..views.len()).collect();
@@ -239,7 +225,7 @@ pub fn align(
     for &gate in &options.gates {
         for _ in 0..options.iterations_per_gate {
             for (w, p) in world.iter_mut().zip(points_cam) {
-                *w = world_from_cam.apply(p);
+                *w = world_from_cam.transform_point(p);
             }
             matches.clear();
             for &v in &order {
@@ -274,10 +260,7 @@ pub fn align(
             };
             let rotation = Rotation3::new(Vector3::new(step[0], step[1], step[2])).into_inner();
             let translation = Vector3::new(step[3], step[4], step[5]);
-            world_from_cam = Rigid {
-                rotation: rotation * world_from_cam.rotation,
-                translation: rotation * world_from_cam.translation + translation,
-            };
+            world_from_cam = Pose { rotation, translation }.compose(&world_from_cam);
             result.iterations += 1;
             result.correspondences = matches.len();
             result.rms_residual = (weighted_squares / weights).sqrt();
@@ -288,8 +271,8 @@ pub fn align(
             }
         }
     }
-    let rt = world_from_cam.rotation.transpose();
-    result.cam_from_world = Pose::new(rt, -(rt * world_from_cam.translation))?;
+    let aligned = world_from_cam.inverse();
+    result.cam_from_world = Pose::new(aligned.rotation, aligned.translation)?; // refuses a non-finite result
     Ok(result)
 }
 
