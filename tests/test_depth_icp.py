@@ -43,8 +43,13 @@ def grid(frames):
     return DepthGrid.from_frames([frames[f"frame-{i:06d}"] for i in (0, 20, 40)])
 
 
+def _poses(grid, frames):
+    """The grid views' given poses and intrinsics, as map.json would give them."""
+    return {n: (frames[n].cam_from_world, frames[n].intrinsics) for n in grid.names}
+
+
 def _views(grid, frames):
-    return grid_views(grid, {n: (frames[n].cam_from_world, frames[n].intrinsics) for n in grid.names})
+    return grid_views(grid, _poses(grid, frames))
 
 
 def _associate(view: GridView, world: np.ndarray, gate: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -136,8 +141,7 @@ def test_the_cores_icp_is_the_plain_numpy_loop(grid, frames, query, offset):
     start = exp_se3(np.array(offset)) @ frame.cam_from_world
     config = DepthIcpConfig()
     cam_points = query_points(load_frame_depth(frame), frame.intrinsics, config.query_stride)
-    poses = {n: (frames[n].cam_from_world, frames[n].intrinsics) for n in grid.names}
-    plain = icp_plain(checked_views(grid, poses), cam_points, start, config)
+    plain = icp_plain(checked_views(grid, _poses(grid, frames)), cam_points, start, config)
     core = align_points(_views(grid, frames), cam_points, start, config)
     assert (core.status, core.views) == (plain["status"], plain["views"]) == ("aligned", plain["views"])
     assert (core.iterations, core.correspondences) == (plain["iterations"], plain["correspondences"])
