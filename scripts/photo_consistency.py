@@ -27,7 +27,7 @@ import numpy as np
 from logs.datasets import load_dataset
 from logs.datasets.base import Intrinsics
 from logs.datasets.images import load_frame
-from logs.geometry import exp_so3
+from logs.geometry import perturb
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "7scenes-redkitchen"
 WINDOW = 7
@@ -85,15 +85,6 @@ def offsets() -> list[np.ndarray]:
     return grid
 
 
-def moved(cam_from_world: np.ndarray, delta: np.ndarray) -> np.ndarray:
-    """`Exp(δ)·cam_from_world` to first order in the translation (rotation exact)."""
-    rotation = exp_so3(delta[3:])
-    out = np.eye(4)
-    out[:3, :3] = rotation @ cam_from_world[:3, :3]
-    out[:3, 3] = rotation @ cam_from_world[:3, 3] + delta[:3]
-    return out
-
-
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--data", type=Path, default=DATA)
@@ -124,7 +115,12 @@ def main() -> None:
             g_ref, g_src = grey(rgb_ref), grey(rgb_src)
             scores = [
                 score(
-                    g_ref, points, depth_ref > 0, g_src, k_src, moved(src.cam_from_world, d) @ world_from_ref
+                    g_ref,
+                    points,
+                    depth_ref > 0,
+                    g_src,
+                    k_src,
+                    perturb(src.cam_from_world, d) @ world_from_ref,
                 )
                 for d in grid
             ]
