@@ -368,15 +368,21 @@ fn rasterize_tile(
         };
         let (tr, dr, nr) = (row(&t), row(&dep), row(&n_contrib));
         let rgb_r = [row(&rgb[0]), row(&rgb[1]), row(&rgb[2])];
-        for c in 0..cols {
-            let o = r * width as usize + (tx * TILE) as usize + c;
+        // The row's pixels as slices, so that the copies below carry no index checks.
+        let o = r * width as usize + (tx * TILE) as usize;
+        let (tr, dr, nr) = (&tr[..cols], &dr[..cols], &nr[..cols]);
+        out.depth[o..o + cols].copy_from_slice(dr);
+        out.final_t[o..o + cols].copy_from_slice(tr);
+        for (occupancy, &t) in out.occupancy[o..o + cols].iter_mut().zip(tr) {
+            *occupancy = 1.0 - t;
+        }
+        for (n, &count) in out.n_contrib[o..o + cols].iter_mut().zip(nr) {
+            *n = count as u32;
+        }
+        for (c, pixel) in out.color[3 * o..3 * (o + cols)].chunks_exact_mut(3).enumerate() {
             for ch in 0..3 {
-                out.color[3 * o + ch] = rgb_r[ch][c] + tr[c] * background[ch];
+                pixel[ch] = rgb_r[ch][c] + tr[c] * background[ch];
             }
-            out.depth[o] = dr[c];
-            out.occupancy[o] = 1.0 - tr[c];
-            out.final_t[o] = tr[c];
-            out.n_contrib[o] = nr[c] as u32;
         }
     }
 }
