@@ -161,8 +161,11 @@ pub(crate) fn view_terms_x8(
     }
 }
 
-/// `view_terms`' `color_unclamped` of the first `n` lanes: `Σ_k basis_k(dir)·sh_k + 0.5`, the basis eight
-/// lanes at a time, the sum per lane (a Gaussian's coefficients are contiguous).
+/// `view_terms`' `color_unclamped` of the first `n` lanes: `Σ_k basis_k(dir)·sh_k + 0.5`, eight lanes at a
+/// time. A Gaussian's coefficients are contiguous: the eight rows are loaded eight values at a time and
+/// transposed, so that each product and sum is one vector operation (lanes past `n` repeat lane 0's
+/// Gaussian, and their results are not used). Per lane the products and sums of the scalar projection in its
+/// order (by coefficient, then channel), so the same bits.
 #[inline]
 pub(crate) fn colors_x8(
     gaussians: &Gaussians,
@@ -172,17 +175,26 @@ pub(crate) fn colors_x8(
     settings: &RenderSettings,
 ) -> [[f32; 3]; 8] {
     let degree = settings.sh_degree(gaussians.sh_degree);
-    let basis = basis_x8(degree, dir).map(|b| b.to_array());
-    let mut colors = [[0.5f32; 3]; 8];
-    for (l, color) in colors.iter_mut().enumerate().take(n) {
-        let coeffs = gaussians.sh_of(index[l]);
-        for (k, b) in basis.iter().enumerate().take(num_sh_coeffs(degree)) {
-            for (ch, out) in color.iter_mut().enumerate() {
-                *out += b[l] * coeffs[3 * k + ch];
-            }
+    let basis = basis_x8(degree, dir);
+    let k3 = 3 * num_sh_coeffs(degree);
+    let rows: [&[f32]; 8] = std::array::from_fn(|l| &gaussians.sh_of(index[if l < n { l } else { 0 }])[..k3]);
+    let mut sum = [f32x8::splat(0.5); 3];
+    for j0 in (0..k3).step_by(8) {
+        let m = (k3 - j0).min(8);
+        let block: [f32x8; 8] = std::array::from_fn(|l| {
+            let mut v = [0f32; 8];
+            v[..m].copy_from_slice(&rows[l][j0..j0 + m]);
+            f32x8::from(v)
+        });
+        // `coefficient[i]`: coefficient `j0 + i` of the eight Gaussians.
+        let coefficient = f32x8::transpose(block);
+        for (i, c) in coefficient.iter().enumerate().take(m) {
+            let j = j0 + i;
+            sum[j % 3] += basis[j / 3] * *c;
         }
     }
-    colors
+    let sum = sum.map(|s| s.to_array());
+    std::array::from_fn(|l| [sum[0][l], sum[1][l], sum[2][l]])
 }
 
 /// The splats of the first `n` Gaussians of `lanes` (which passed the near/far and opacity culls), each
