@@ -68,6 +68,13 @@ fn main() {
     if selected("project") {
         report("project", median_ms(runs, || black_box(render::project::project(&g, &camera, &pose, &settings))));
     }
+    let prepared = render::project::Prepared::new(&g);
+    if selected("project_prepared") {
+        report(
+            "project_prepared",
+            median_ms(runs, || black_box(render::project::project_prepared(&g, &prepared, &camera, &pose, &settings))),
+        );
+    }
     if selected("bin") {
         report("bin", median_ms(runs, || black_box(tiles::bin(&state.splats, &camera))));
     }
@@ -88,6 +95,12 @@ fn main() {
     }
     if selected("forward") {
         report("forward", median_ms(runs, || black_box(render(&g, &camera, &pose, &settings))));
+    }
+    if selected("forward_prepared") {
+        report(
+            "forward_prepared",
+            median_ms(runs, || black_box(render::render_prepared(&g, &prepared, &camera, &pose, &settings, None))),
+        );
     }
     if selected("forward_backward") {
         report(
