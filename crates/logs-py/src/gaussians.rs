@@ -17,8 +17,8 @@ use logs_core::Gaussians;
 #[pyclass(name = "Gaussians", module = "logs._core", frozen)]
 pub struct PyGaussians {
     pub inner: Arc<Gaussians>,
-    /// The view-independent part of the projection, made on first use by a refinement and kept for the next
-    /// ones (the map is immutable): 4-6 ms of every query on a 150k-Gaussian map otherwise.
+    /// The view-independent part of the projection, made on first use by a render or a refinement and kept
+    /// for the next ones (the map is immutable): 4-6 ms of every query on a 150k-Gaussian map otherwise.
     prepared: OnceLock<Prepared>,
 }
 
