@@ -751,7 +751,7 @@ mod tests {
             nalgebra::Vector3::new(-0.1, 0.2, 0.1),
         )
         .unwrap();
-        for (pose, degree) in [(Pose::identity(), 3), (turned, 3), (turned, 1), (Pose::identity(), 0)] {
+        for (pose, degree) in [(Pose::identity(), 3), (turned, 3), (turned, 2), (turned, 1), (Pose::identity(), 0)] {
             let settings = RenderSettings { sh_degree_limit: degree, ..Default::default() };
             let view = View::<f32>::new(&camera, &pose);
             let fast = project(&g, &camera, &pose, &settings);
