@@ -174,6 +174,9 @@ pub(crate) fn colors_x8(
     dir: [f32x8; 3],
     settings: &RenderSettings,
 ) -> [[f32; 3]; 8] {
+    if n == 0 {
+        return [[0.5; 3]; 8];
+    }
     let degree = settings.sh_degree(gaussians.sh_degree);
     let basis = basis_x8(degree, dir);
     let k3 = 3 * num_sh_coeffs(degree);
