@@ -23,6 +23,8 @@
 //! parallel over ranges of splats (each task streaming through all entries for its own), so the result does
 //! not depend on the thread count.
 
+use std::mem::MaybeUninit;
+
 use rayon::prelude::*;
 
 use crate::fastmath::prefetch;
@@ -74,7 +76,7 @@ fn backward_tile<const DEPTH: bool, const OCCUPANCY: bool>(
     t: usize,
     state: &RenderState,
     cot: &ImageCotangents,
-    out: &mut [EntryGrad],
+    out: &mut [MaybeUninit<EntryGrad>],
 ) {
     let bins = &state.bins;
     let (ids, masks) = (bins.tile(t), bins.tile_masks(t));
@@ -128,7 +130,9 @@ fn backward_tile<const DEPTH: bool, const OCCUPANCY: bool>(
     }
     by_last.sort_unstable_by(|a, b| b.cmp(a));
     let max_n = by_last[0].0 as usize;
-    out[max_n..].fill([0.0; 10]);
+    for unused in &mut out[max_n..] {
+        unused.write([0.0; 10]);
+    }
     let alpha_max = f32x8::splat(ALPHA_MAX);
     // Pixel-centre y of each tile row (the forward's arithmetic: `(ty·16 + r) + 0.5`).
     let row_y: [f32; TS] = std::array::from_fn(|r| (ty * TILE) as f32 + r as f32 + 0.5);
@@ -144,7 +148,7 @@ fn backward_tile<const DEPTH: bool, const OCCUPANCY: bool>(
         }
         let mut todo = (masks[j] & active) as u64;
         if todo == 0 {
-            out[j] = [0.0; 10];
+            out[j].write([0.0; 10]);
             continue;
         }
         let s = &state.splats[ids[j] as usize];
@@ -207,7 +211,7 @@ fn backward_tile<const DEPTH: bool, const OCCUPANCY: bool>(
         let m = sum.map(|lanes| lanes.reduce_add());
         let [a, b, cc] = s.conic;
         let op = s.opacity;
-        out[j] = [
+        out[j].write([
             op * (a * m[1] + b * m[2]),
             op * (b * m[1] + cc * m[2]),
             -(op * 0.5 * m[3]),
@@ -218,16 +222,18 @@ fn backward_tile<const DEPTH: bool, const OCCUPANCY: bool>(
             m[7],
             m[8],
             m[9],
-        ];
+        ]);
     }
 }
 
 /// Backward of rasterization for every splat.
 pub fn rasterize_backward(state: &RenderState, cot: &ImageCotangents) -> SplatGrads {
     let bins = &state.bins;
-    let mut entry_grads = vec![[0.0f32; 10]; bins.ids.len()];
-    let mut per_tile: Vec<&mut [EntryGrad]> = Vec::with_capacity(bins.num_tiles());
-    let mut rest = entry_grads.as_mut_slice();
+    // Left unzeroed: every tile writes every entry of its list, and zeroing 40 bytes per entry first (a serial
+    // memset of tens of megabytes) cost about a tenth of the pass.
+    let mut entry_grads: Vec<EntryGrad> = Vec::with_capacity(bins.ids.len());
+    let mut per_tile: Vec<&mut [MaybeUninit<EntryGrad>]> = Vec::with_capacity(bins.num_tiles());
+    let mut rest = &mut entry_grads.spare_capacity_mut()[..bins.ids.len()];
     for t in 0..bins.num_tiles() {
         let (head, tail) = rest.split_at_mut((bins.offsets[t + 1] - bins.offsets[t]) as usize);
         per_tile.push(head);
@@ -243,6 +249,8 @@ pub fn rasterize_backward(state: &RenderState, cot: &ImageCotangents) -> SplatGr
             (true, true) => backward_tile::<true, true>(tx, ty, t, state, cot, out),
         }
     });
+    // SAFETY: the tiles' slices cover `0..ids.len()` and `backward_tile` wrote each of their entries.
+    unsafe { entry_grads.set_len(bins.ids.len()) };
 
     // Each splat's entry sums added in tile order (the order of `ids`). In parallel over ranges of splats,
     // each task streaming through all the entries and adding those of its own splats: the entries are read in
