@@ -37,6 +37,7 @@ pub mod se3;
 pub mod sh;
 pub mod synthetic;
 pub mod train;
+mod unwritten;
 
 pub use camera::Camera;
 pub use error::{Error, Result};

@@ -33,6 +33,7 @@ use crate::render::rasterize::{
     alpha_terms_x8n, exponent_coefs, exponent_x8, take_batch, tile_columns, vector_row_half, TILE_VECS,
 };
 use crate::render::RenderState;
+use crate::unwritten::Unwritten;
 use wide::f32x8;
 
 /// Vectors whose α an entry computes together before updating them ([`alpha_terms_x8n`]).
@@ -229,11 +230,11 @@ fn backward_tile<const DEPTH: bool, const OCCUPANCY: bool>(
 /// Backward of rasterization for every splat.
 pub fn rasterize_backward(state: &RenderState, cot: &ImageCotangents) -> SplatGrads {
     let bins = &state.bins;
-    // Left unzeroed: every tile writes every entry of its list, and zeroing 40 bytes per entry first (a serial
+    // Not zeroed first: every tile writes every entry of its list, and zeroing 40 bytes per entry (a serial
     // memset of tens of megabytes) cost about a tenth of the pass.
-    let mut entry_grads: Vec<EntryGrad> = Vec::with_capacity(bins.ids.len());
+    let mut entry_grads = Unwritten::new(bins.ids.len(), [f32::NAN; 10]);
     let mut per_tile: Vec<&mut [MaybeUninit<EntryGrad>]> = Vec::with_capacity(bins.num_tiles());
-    let mut rest = &mut entry_grads.spare_capacity_mut()[..bins.ids.len()];
+    let mut rest = entry_grads.slots();
     for t in 0..bins.num_tiles() {
         let (head, tail) = rest.split_at_mut((bins.offsets[t + 1] - bins.offsets[t]) as usize);
         per_tile.push(head);
@@ -249,29 +250,26 @@ pub fn rasterize_backward(state: &RenderState, cot: &ImageCotangents) -> SplatGr
             (true, true) => backward_tile::<true, true>(tx, ty, t, state, cot, out),
         }
     });
-    // SAFETY: the tiles' slices cover `0..ids.len()` and `backward_tile` wrote each of their entries.
-    unsafe { entry_grads.set_len(bins.ids.len()) };
+    // SAFETY: the tiles' slices cover the entries, and `backward_tile` wrote each of its own.
+    let entry_grads = unsafe { entry_grads.assume_written() };
 
     // Each splat's entry sums added in tile order (the order of `ids`). In parallel over ranges of splats,
     // each task streaming through all the entries and adding those of its own splats: the entries are read in
     // order, and each splat's additions happen in the same order whatever the split.
     let n = state.splats.len();
-    let mut grads = SplatGrads {
-        v_mean2d: vec![[0.0; 2]; n],
-        v_conic: vec![[0.0; 3]; n],
-        v_opacity: vec![0.0; n],
-        v_color: vec![[0.0; 3]; n],
-        v_depth: vec![0.0; n],
-    };
+    // Not zeroed first: the tasks below write every splat's gradients once.
+    let (mut v_mean2d, mut v_conic, mut v_opacity) =
+        (Unwritten::new(n, [f32::NAN; 2]), Unwritten::new(n, [f32::NAN; 3]), Unwritten::new(n, f32::NAN));
+    let (mut v_color, mut v_depth) = (Unwritten::new(n, [f32::NAN; 3]), Unwritten::new(n, f32::NAN));
     // Every task reads all the entries: one per thread, and a few, not one per core, on a large machine.
     let part = n.div_ceil(rayon::current_num_threads().min(8)).max(1);
-    grads
-        .v_mean2d
+    v_mean2d
+        .slots()
         .par_chunks_mut(part)
-        .zip(grads.v_conic.par_chunks_mut(part))
-        .zip(grads.v_opacity.par_chunks_mut(part))
-        .zip(grads.v_color.par_chunks_mut(part))
-        .zip(grads.v_depth.par_chunks_mut(part))
+        .zip(v_conic.slots().par_chunks_mut(part))
+        .zip(v_opacity.slots().par_chunks_mut(part))
+        .zip(v_color.slots().par_chunks_mut(part))
+        .zip(v_depth.slots().par_chunks_mut(part))
         .enumerate()
         .for_each(|(chunk, ((((v_mean2d, v_conic), v_opacity), v_color), v_depth))| {
             let (first, len) = (chunk * part, v_mean2d.len());
@@ -293,12 +291,21 @@ pub fn rasterize_backward(state: &RenderState, cot: &ImageCotangents) -> SplatGr
                 }
             }
             for (j, acc) in acc.iter().enumerate() {
-                v_mean2d[j] = [acc[0], acc[1]];
-                v_conic[j] = [acc[2], acc[3], acc[4]];
-                v_opacity[j] = acc[5];
-                v_color[j] = [acc[6], acc[7], acc[8]];
-                v_depth[j] = acc[9];
+                v_mean2d[j].write([acc[0], acc[1]]);
+                v_conic[j].write([acc[2], acc[3], acc[4]]);
+                v_opacity[j].write(acc[5]);
+                v_color[j].write([acc[6], acc[7], acc[8]]);
+                v_depth[j].write(acc[9]);
             }
         });
-    grads
+    // SAFETY: the chunks cover the splats, and each task wrote every splat of its chunk.
+    unsafe {
+        SplatGrads {
+            v_mean2d: v_mean2d.assume_written(),
+            v_conic: v_conic.assume_written(),
+            v_opacity: v_opacity.assume_written(),
+            v_color: v_color.assume_written(),
+            v_depth: v_depth.assume_written(),
+        }
+    }
 }

@@ -30,12 +30,15 @@
 //! never composites, and a vector or tile without a masked pixel is not walked at all; the masked pixels are
 //! those of [`rasterize`], bit for bit (each lane's compositing depends on its own pixel only).
 
+use std::mem::MaybeUninit;
+
 use rayon::prelude::*;
 
 use super::project::{Splat, ALPHA_MAX, ALPHA_MIN, TILE, T_MIN};
 use super::tiles::TileBins;
 use crate::camera::Camera;
 use crate::fastmath::{exp2_neg, exp2_neg_x8n, mul_add, mul_add_x8};
+use crate::unwritten::Unwritten;
 use wide::{f32x8, u32x8};
 
 pub(crate) const TILE_PIXELS: usize = (TILE * TILE) as usize;
@@ -61,6 +64,7 @@ pub struct Rendered {
 
 impl Rendered {
     /// Zeroed `w × h` images, to be written pixel by pixel.
+    #[cfg(test)]
     fn zeros(w: usize, h: usize) -> Self {
         Self {
             color: vec![0.0; 3 * w * h],
@@ -163,15 +167,16 @@ pub fn splat_alpha(s: &Splat, x: f32, y: f32) -> Option<f32> {
     (exponent <= 0.0 && alpha >= ALPHA_MIN).then_some(alpha)
 }
 
+/// One tile row's part of the outputs, every pixel of which its tiles write.
 struct TileOut<'a> {
     width: u32,
     height: u32,
     background: [f32; 3],
-    color: &'a mut [f32],
-    depth: &'a mut [f32],
-    occupancy: &'a mut [f32],
-    final_t: &'a mut [f32],
-    n_contrib: &'a mut [u32],
+    color: &'a mut [MaybeUninit<f32>],
+    depth: &'a mut [MaybeUninit<f32>],
+    occupancy: &'a mut [MaybeUninit<f32>],
+    final_t: &'a mut [MaybeUninit<f32>],
+    n_contrib: &'a mut [MaybeUninit<u32>],
 }
 
 /// Entries of a tile list gathered at a time (their parameters as structure-of-arrays).
@@ -371,17 +376,17 @@ fn rasterize_tile(
         // The row's pixels as slices, so that the copies below carry no index checks.
         let o = r * width as usize + (tx * TILE) as usize;
         let (tr, dr, nr) = (&tr[..cols], &dr[..cols], &nr[..cols]);
-        out.depth[o..o + cols].copy_from_slice(dr);
-        out.final_t[o..o + cols].copy_from_slice(tr);
+        out.depth[o..o + cols].write_copy_of_slice(dr);
+        out.final_t[o..o + cols].write_copy_of_slice(tr);
         for (occupancy, &t) in out.occupancy[o..o + cols].iter_mut().zip(tr) {
-            *occupancy = 1.0 - t;
+            occupancy.write(1.0 - t);
         }
         for (n, &count) in out.n_contrib[o..o + cols].iter_mut().zip(nr) {
-            *n = count as u32;
+            n.write(count as u32);
         }
         for (c, pixel) in out.color[3 * o..3 * (o + cols)].chunks_exact_mut(3).enumerate() {
             for ch in 0..3 {
-                pixel[ch] = rgb_r[ch][c] + tr[c] * background[ch];
+                pixel[ch].write(rgb_r[ch][c] + tr[c] * background[ch]);
             }
         }
     }
@@ -403,14 +408,19 @@ pub fn rasterize_only(
     if let Some(m) = only {
         assert_eq!(m.len(), w * h, "the pixel mask is [H, W]");
     }
-    let mut out = Rendered::zeros(w, h);
+    // Every pixel is written below (each tile row's tiles cover its band), so nothing is zeroed first.
+    let n = w * h;
+    let (mut color, mut depth, mut occupancy) =
+        (Unwritten::new(3 * n, f32::NAN), Unwritten::new(n, f32::NAN), Unwritten::new(n, f32::NAN));
+    let (mut final_t, mut n_contrib) = (Unwritten::new(n, f32::NAN), Unwritten::new(n, u32::MAX));
     let band = TS * w;
-    out.color
+    color
+        .slots()
         .par_chunks_mut(3 * band)
-        .zip(out.depth.par_chunks_mut(band))
-        .zip(out.occupancy.par_chunks_mut(band))
-        .zip(out.final_t.par_chunks_mut(band))
-        .zip(out.n_contrib.par_chunks_mut(band))
+        .zip(depth.slots().par_chunks_mut(band))
+        .zip(occupancy.slots().par_chunks_mut(band))
+        .zip(final_t.slots().par_chunks_mut(band))
+        .zip(n_contrib.slots().par_chunks_mut(band))
         .enumerate()
         .for_each(|(ty, ((((color, depth), occupancy), final_t), n_contrib))| {
             let ty = ty as u32;
@@ -421,7 +431,16 @@ pub fn rasterize_only(
                 rasterize_tile(tx, ty, bins.tile(t), bins.tile_masks(t), splats, only, &mut tile_out);
             }
         });
-    out
+    // SAFETY: the bands cover the images, and each band's tiles wrote all of its pixels.
+    unsafe {
+        Rendered {
+            color: color.assume_written(),
+            depth: depth.assume_written(),
+            occupancy: occupancy.assume_written(),
+            final_t: final_t.assume_written(),
+            n_contrib: n_contrib.assume_written(),
+        }
+    }
 }
 
 #[cfg(test)]

@@ -22,6 +22,7 @@ use wide::f32x8;
 
 use super::project::{Splat, ALPHA_MIN, TILE};
 use crate::camera::Camera;
+use crate::unwritten::Unwritten;
 
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct TileBins {
@@ -239,9 +240,10 @@ pub fn bin(splats: &[Splat], camera: &Camera) -> TileBins {
     // column (stable: depth order within each tile), straight into the row's part of the output.
     let row_len: Vec<usize> = (0..tiles_y).map(|ty| chunk_hits.iter().map(|c| c[ty].len()).sum()).collect();
     let total: usize = row_len.iter().sum();
-    let (mut ids, mut masks) = (vec![0u32; total], vec![0u32; total]);
+    // Not zeroed first: the counting sort writes every slot of every row once.
+    let (mut ids, mut masks) = (Unwritten::new(total, u32::MAX), Unwritten::new(total, 0));
     let mut parts = Vec::with_capacity(tiles_y);
-    let (mut ids_rest, mut masks_rest) = (&mut ids[..], &mut masks[..]);
+    let (mut ids_rest, mut masks_rest) = (ids.slots(), masks.slots());
     for &len in &row_len {
         let (row_ids, rest) = std::mem::take(&mut ids_rest).split_at_mut(len);
         let (row_masks, rest_masks) = std::mem::take(&mut masks_rest).split_at_mut(len);
@@ -263,8 +265,8 @@ pub fn bin(splats: &[Splat], camera: &Camera) -> TileBins {
             let mut cursor = counts.clone();
             for &(tx, id, mask) in hits() {
                 let slot = &mut cursor[tx as usize];
-                row_ids[*slot as usize] = id;
-                row_masks[*slot as usize] = mask;
+                row_ids[*slot as usize].write(id);
+                row_masks[*slot as usize].write(mask);
                 *slot += 1;
             }
             counts
@@ -279,6 +281,8 @@ pub fn bin(splats: &[Splat], camera: &Camera) -> TileBins {
         base += *len as u32;
     }
     offsets.push(total as u32);
+    // SAFETY: row `ty`'s part holds exactly its hits (`row_len`), and the counting sort put each in its own slot.
+    let (ids, masks) = unsafe { (ids.assume_written(), masks.assume_written()) };
     TileBins { tiles_x, tiles_y: tiles_y as u32, offsets, ids, masks }
 }
 
