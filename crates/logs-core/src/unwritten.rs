@@ -40,6 +40,16 @@ impl<T: Copy> Unwritten<T> {
     }
 }
 
+/// `slots` all set to `value`, as values: for a task that zeroes its own part of an [`Unwritten`] buffer
+/// (in parallel and while that part is in its cache) before writing some of it.
+pub(crate) fn filled<T: Copy>(slots: &mut [MaybeUninit<T>], value: T) -> &mut [T] {
+    for slot in slots.iter_mut() {
+        slot.write(value);
+    }
+    // SAFETY: every slot was just written, and `MaybeUninit<T>` has the layout of `T`.
+    unsafe { &mut *(slots as *mut [MaybeUninit<T>] as *mut [T]) }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -51,6 +61,10 @@ mod tests {
             slot.write(k as f32);
         }
         assert_eq!(unsafe { buf.assume_written() }, [0.0, 1.0, 2.0, 3.0, 4.0]);
+        let mut buf = Unwritten::new(4, 9u8);
+        filled(&mut buf.slots()[1..], 0)[1] = 5;
+        buf.slots()[0].write(1);
+        assert_eq!(unsafe { buf.assume_written() }, [1, 0, 5, 0]);
         if cfg!(debug_assertions) {
             let mut buf = Unwritten::new(3, 7u32);
             buf.slots()[1].write(1);

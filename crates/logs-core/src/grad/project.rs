@@ -30,6 +30,7 @@ use crate::render::project_x8::{
 };
 use crate::render::RenderState;
 use crate::sh;
+use crate::unwritten::{filled, Unwritten};
 
 /// Gradients of the Gaussian parameters, shaped like [`Gaussians`].
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -412,21 +413,43 @@ fn backward_chunk(
 pub fn project_backward(gaussians: &Gaussians, state: &RenderState, sg: &SplatGrads) -> (GaussianGrads, [f64; 6]) {
     let view = View::<f32>::new(&state.camera, &state.cam_from_world);
     let k3 = gaussians.num_sh_coeffs() * 3;
-    let mut grads = GaussianGrads::zeros(gaussians.len(), gaussians.num_sh_coeffs());
-    let parts: Vec<[f64; 6]> = grads
-        .v_means
+    // Zeroed chunk by chunk by the tasks (Gaussians without a backward keep zero gradients), not up front: a
+    // serial memset of every array (the SH alone take 192 bytes a Gaussian at degree 3) cost more than the
+    // tasks' zeroing of their own part, in their cache.
+    let n = gaussians.len();
+    let (mut v_means, mut v_log_scales, mut v_quats) =
+        (Unwritten::new(n, [0.0; 3]), Unwritten::new(n, [0.0; 3]), Unwritten::new(n, [0.0; 4]));
+    let (mut v_raw_opacities, mut v_sh) = (Unwritten::new(n, 0.0), Unwritten::new(n * k3, 0.0));
+    let parts: Vec<[f64; 6]> = v_means
+        .slots()
         .par_chunks_mut(CHUNK)
-        .zip(grads.v_log_scales.par_chunks_mut(CHUNK))
-        .zip(grads.v_quats.par_chunks_mut(CHUNK))
-        .zip(grads.v_raw_opacities.par_chunks_mut(CHUNK))
-        .zip(grads.v_sh.par_chunks_mut(CHUNK * k3.max(1)))
+        .zip(v_log_scales.slots().par_chunks_mut(CHUNK))
+        .zip(v_quats.slots().par_chunks_mut(CHUNK))
+        .zip(v_raw_opacities.slots().par_chunks_mut(CHUNK))
+        .zip(v_sh.slots().par_chunks_mut(CHUNK * k3.max(1)))
         .enumerate()
         .map(|(chunk, ((((v_means, v_log_scales), v_quats), v_raw_opacities), v_sh))| {
             let len = v_means.len();
-            let out = ChunkOut { v_means, v_log_scales, v_quats, v_raw_opacities, v_sh };
+            let out = ChunkOut {
+                v_means: filled(v_means, [0.0; 3]),
+                v_log_scales: filled(v_log_scales, [0.0; 3]),
+                v_quats: filled(v_quats, [0.0; 4]),
+                v_raw_opacities: filled(v_raw_opacities, 0.0),
+                v_sh: filled(v_sh, 0.0),
+            };
             backward_chunk(gaussians, chunk * CHUNK, len, &view, state, sg, Some(out))
         })
         .collect();
+    // SAFETY: the chunks cover every array, and each task filled all of its part.
+    let grads = unsafe {
+        GaussianGrads {
+            v_means: v_means.assume_written(),
+            v_log_scales: v_log_scales.assume_written(),
+            v_quats: v_quats.assume_written(),
+            v_raw_opacities: v_raw_opacities.assume_written(),
+            v_sh: v_sh.assume_written(),
+        }
+    };
     (grads, sum_in_order(parts))
 }
 
