@@ -16,7 +16,7 @@
 //!
 //! Layout for speed: tiles run in parallel; in a tile, entries are walked back to front, each over the
 //! eight-pixel vectors of its row-segment mask that composited it (lanes up to each pixel's `n_contrib`),
-//! with per-pixel state (`T`, `Q`) in the tile's vectors and the entry's sums in registers; the α of eight
+//! with per-pixel state (`T`, `Q`) in the tile's vectors and the entry's sums in registers; the α of four
 //! vectors are computed together first (as in the forward pass, with its functions, so with its bits), then
 //! each vector's update in order; the splat of the entry [`PREFETCH`] places ahead is prefetched.
 //! Per-entry sums go to a buffer aligned with the tile lists and are then added per splat in tile order, in
@@ -36,8 +36,10 @@ use crate::render::RenderState;
 use crate::unwritten::Unwritten;
 use wide::f32x8;
 
-/// Vectors whose α an entry computes together before updating them ([`alpha_terms_x8n`]).
-const BATCH: usize = 8;
+/// Vectors whose α an entry computes together before updating them ([`alpha_terms_x8n`]). Four, not the
+/// forward's eight: the update keeps ten sums live besides the batch's terms, and with eight the registers
+/// spilled (`raster_bwd` 0.923 against eight, side by side; two, three, six and sixteen were slower still).
+const BATCH: usize = 4;
 
 const TS: usize = TILE as usize;
 /// Entries ahead (in the walk's order) whose splat is prefetched: each entry's splat is a cache miss (the
