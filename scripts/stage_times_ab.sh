@@ -3,20 +3,20 @@
 # what counts is the median of the per-pair ratios, not either build's own figure.
 #   scripts/stage_times_ab.sh OLD NEW STAGE [PAIRS=9] [RUNS=15]
 # OLD, NEW: `stage_times` binaries (copy target/release/examples/stage_times aside before rebuilding);
-# STAGE: a case of `stage_times` (rasterize, bin, project, forward, ...), timed on the frustum scene, RUNS runs
-# each. Prints both builds' medians and minima and the median ratio NEW / OLD.
+# STAGE: a case of `stage_times` (rasterize, bin, project, forward, ...), timed on the frustum scene (or the
+# scene SCENE names: SCENE=room), RUNS runs each. Prints both builds' medians and minima and the median ratio NEW / OLD.
 set -euo pipefail
 if [ $# -lt 3 ]; then
   echo "usage: $0 OLD NEW STAGE [PAIRS] [RUNS]" >&2
   exit 2
 fi
-old=$1 new=$2 stage=$3 pairs=${4:-9} runs=${5:-15}
+old=$1 new=$2 stage=$3 pairs=${4:-9} runs=${5:-15} scene=${SCENE:-frustum}
 for binary in "$old" "$new"; do
   [ -x "$binary" ] || { echo "$0: $binary is not an executable stage_times build" >&2; exit 2; }
 done
 for _ in $(seq "$pairs"); do
-  a=$("$old" frustum "$runs" "$stage" | tail -1 | awk '{print $2}')
-  b=$("$new" frustum "$runs" "$stage" | tail -1 | awk '{print $2}')
+  a=$("$old" "$scene" "$runs" "$stage" | tail -1 | awk '{print $2}')
+  b=$("$new" "$scene" "$runs" "$stage" | tail -1 | awk '{print $2}')
   echo "$a $b"
 done | python3 -c "
 import statistics as st, sys

@@ -19,9 +19,9 @@
 //! with per-pixel state (`T`, `Q`) in the tile's vectors and the entry's sums in registers; the α of four
 //! vectors are computed together first (as in the forward pass, with its functions, so with its bits), then
 //! each vector's update in order; the splat of the entry [`PREFETCH`] places ahead is prefetched.
-//! Per-entry sums go to a buffer aligned with the tile lists and are then added per splat in tile order, in
-//! parallel over ranges of splats (each task streaming through all entries for its own), so the result does
-//! not depend on the thread count.
+//! Per-entry sums go to a buffer of each tile's entries up to its last contributor (the others have none),
+//! tile after tile, and are then added per splat in tile order, in parallel over ranges of splats (each task
+//! streaming through all those entries for its own), so the result does not depend on the thread count.
 
 use std::mem::MaybeUninit;
 
@@ -80,6 +80,7 @@ fn backward_tile<const DEPTH: bool, const OCCUPANCY: bool>(
     state: &RenderState,
     cot: &ImageCotangents,
     out: &mut [MaybeUninit<EntryGrad>],
+    out_ids: &mut [MaybeUninit<u32>],
 ) {
     let bins = &state.bins;
     let (ids, masks) = (bins.tile(t), bins.tile_masks(t));
@@ -133,9 +134,12 @@ fn backward_tile<const DEPTH: bool, const OCCUPANCY: bool>(
     }
     by_last.sort_unstable_by(|a, b| b.cmp(a));
     let max_n = by_last[0].0 as usize;
-    for unused in &mut out[max_n..] {
-        unused.write([0.0; 10]);
-    }
+    debug_assert_eq!(
+        out.len(),
+        max_n,
+        "the tile's share of the entry buffer is its entries up to the last contributor"
+    );
+    out_ids.write_copy_of_slice(&ids[..max_n]);
     let alpha_max = f32x8::splat(ALPHA_MAX);
     // Pixel-centre y of each tile row (the forward's arithmetic: `(ty·16 + r) + 0.5`).
     let row_y: [f32; TS] = std::array::from_fn(|r| (ty * TILE) as f32 + r as f32 + 0.5);
@@ -229,35 +233,59 @@ fn backward_tile<const DEPTH: bool, const OCCUPANCY: bool>(
     }
 }
 
+/// Per tile, how many entries of its list its pixels composite: the largest `n_contrib` of its pixels.
+fn entries_used(state: &RenderState) -> Vec<u32> {
+    let (w, tiles_x) = (state.camera.width as usize, state.bins.tiles_x as usize);
+    state
+        .n_contrib
+        .par_chunks(TS * w)
+        .flat_map_iter(|band| {
+            let mut most = vec![0u32; tiles_x];
+            for row in band.chunks(w) {
+                for (m, tile_row) in most.iter_mut().zip(row.chunks(TS)) {
+                    *m = tile_row.iter().fold(*m, |a, &n| a.max(n));
+                }
+            }
+            most
+        })
+        .collect()
+}
+
 /// Backward of rasterization for every splat.
 pub fn rasterize_backward(state: &RenderState, cot: &ImageCotangents) -> SplatGrads {
     let bins = &state.bins;
-    // Not zeroed first: every tile writes every entry of its list, and zeroing 40 bytes per entry (a serial
-    // memset of tens of megabytes) cost about a tenth of the pass.
-    let mut entry_grads = Unwritten::new(bins.ids.len(), [f32::NAN; 10]);
-    let mut per_tile: Vec<&mut [MaybeUninit<EntryGrad>]> = Vec::with_capacity(bins.num_tiles());
-    let mut rest = entry_grads.slots();
-    for t in 0..bins.num_tiles() {
-        let (head, tail) = rest.split_at_mut((bins.offsets[t + 1] - bins.offsets[t]) as usize);
-        per_tile.push(head);
-        rest = tail;
+    // Only each tile's entries up to its pixels' last contributor have gradients: the rest of its list (half
+    // of all entries on a scene whose pixels saturate) is neither stored nor summed. The kept entries' sums
+    // and splat ids, tile after tile; not zeroed first, since every tile writes all of its own.
+    let used = entries_used(state);
+    let total: usize = used.iter().map(|&n| n as usize).sum();
+    let (mut entry_grads, mut entry_ids) = (Unwritten::new(total, [f32::NAN; 10]), Unwritten::new(total, u32::MAX));
+    let mut per_tile = Vec::with_capacity(bins.num_tiles());
+    let (mut rest, mut rest_ids) = (entry_grads.slots(), entry_ids.slots());
+    for &n in &used {
+        let (head, tail) = rest.split_at_mut(n as usize);
+        let (head_ids, tail_ids) = rest_ids.split_at_mut(n as usize);
+        per_tile.push((head, head_ids));
+        (rest, rest_ids) = (tail, tail_ids);
     }
     let (depth, occupancy) = (cot.v_depth.is_some(), cot.v_occupancy.is_some());
-    per_tile.into_par_iter().enumerate().for_each(|(t, out)| {
+    per_tile.into_par_iter().enumerate().for_each(|(t, (out, out_ids))| {
         let (tx, ty) = (t as u32 % bins.tiles_x, t as u32 / bins.tiles_x);
         match (depth, occupancy) {
-            (false, false) => backward_tile::<false, false>(tx, ty, t, state, cot, out),
-            (true, false) => backward_tile::<true, false>(tx, ty, t, state, cot, out),
-            (false, true) => backward_tile::<false, true>(tx, ty, t, state, cot, out),
-            (true, true) => backward_tile::<true, true>(tx, ty, t, state, cot, out),
+            (false, false) => backward_tile::<false, false>(tx, ty, t, state, cot, out, out_ids),
+            (true, false) => backward_tile::<true, false>(tx, ty, t, state, cot, out, out_ids),
+            (false, true) => backward_tile::<false, true>(tx, ty, t, state, cot, out, out_ids),
+            (true, true) => backward_tile::<true, true>(tx, ty, t, state, cot, out, out_ids),
         }
     });
-    // SAFETY: the tiles' slices cover the entries, and `backward_tile` wrote each of its own.
-    let entry_grads = unsafe { entry_grads.assume_written() };
+    // SAFETY: the tiles' slices cover both buffers, and `backward_tile` wrote all of its own.
+    let (entry_grads, entry_ids) = unsafe { (entry_grads.assume_written(), entry_ids.assume_written()) };
 
     // Each splat's entry sums added in tile order (the order of `ids`). In parallel over ranges of splats,
-    // each task streaming through all the entries and adding those of its own splats: the entries are read in
-    // order, and each splat's additions happen in the same order whatever the split.
+    // each task streaming through all the kept entries and adding those of its own splats: the entries are
+    // read in order, and each splat's additions happen in the same order whatever the split. Leaving out the
+    // entries past a tile's last contributor changes no bit: their sums were +0, and a sum that starts at +0
+    // is never −0, so adding +0 to it changes nothing.
     let n = state.splats.len();
     // Not zeroed first: the tasks below write every splat's gradients once.
     let (mut v_mean2d, mut v_conic, mut v_opacity) =
@@ -278,7 +306,7 @@ pub fn rasterize_backward(state: &RenderState, cot: &ImageCotangents) -> SplatGr
             let mut acc = vec![[0.0f32; 10]; len];
             // Eight entries at a time: which of them are this task's, without a branch per entry (half of
             // them would be mispredicted), then those in order.
-            for (ids, grads) in bins.ids.chunks(8).zip(entry_grads.chunks(8)) {
+            for (ids, grads) in entry_ids.chunks(8).zip(entry_grads.chunks(8)) {
                 let mut mine = 0u32;
                 for (l, &id) in ids.iter().enumerate() {
                     mine |= u32::from((id as usize).wrapping_sub(first) < len) << l;
