@@ -7,8 +7,7 @@ use logs_core::grad::{backward, backward_pose, rasterize::rasterize_backward, Im
 use logs_core::render::{render, RenderSettings};
 use logs_core::rng::Rng;
 use logs_core::se3::Pose;
-use logs_core::synthetic::{frustum_scene, room_scene};
-use logs_core::Camera;
+use logs_core::synthetic::benchmark_scene;
 
 /// FNV-1a over the values' bits, in order.
 fn digest(values: impl IntoIterator<Item = u32>) -> u64 {
@@ -24,17 +23,7 @@ fn bits(v: &[f32]) -> impl Iterator<Item = u32> + '_ {
 fn main() {
     let scene = std::env::args().nth(1).unwrap_or_else(|| "frustum".into());
     let pose = Pose::identity();
-    let (camera, g) = match scene.as_str() {
-        "frustum" => {
-            let camera = Camera::new(499.2, 499.2, 320.0, 240.0, 640, 480).unwrap();
-            (camera, frustum_scene(42, 100_000, 3, &camera, &pose))
-        }
-        "room" => {
-            let camera = Camera::new(525.0, 525.0, 320.0, 240.0, 640, 480).unwrap();
-            (camera, room_scene(42, 100_000, 3, &camera, &pose))
-        }
-        other => panic!("unknown scene {other:?} (frustum or room)"),
-    };
+    let (camera, g) = benchmark_scene(&scene).unwrap_or_else(|| panic!("unknown scene {scene:?} (frustum or room)"));
     let mut rng = Rng::new(7);
     let v_color: Vec<f32> = (0..3 * camera.num_pixels()).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
     let v_depth: Vec<f32> = (0..camera.num_pixels()).map(|_| rng.uniform(-0.1, 0.1) as f32).collect();

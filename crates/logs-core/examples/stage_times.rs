@@ -12,8 +12,7 @@ use logs_core::refine::{damped_step, Level, Objective, Query, RefineOptions};
 use logs_core::render::{self, render, tiles, RenderSettings};
 use logs_core::rng::Rng;
 use logs_core::se3::{exp, Pose};
-use logs_core::synthetic::{frustum_scene, room_scene};
-use logs_core::Camera;
+use logs_core::synthetic::benchmark_scene;
 use nalgebra::Vector6;
 
 fn median_ms<R>(runs: usize, mut f: impl FnMut() -> R) -> f64 {
@@ -35,17 +34,7 @@ fn main() {
     let runs: usize = args.get(1).map_or(9, |s| s.parse().expect("runs must be a number"));
     let only = args.get(2).cloned().unwrap_or_default();
     let pose = Pose::identity();
-    let (camera, g) = match scene {
-        "frustum" => {
-            let camera = Camera::new(499.2, 499.2, 320.0, 240.0, 640, 480).unwrap();
-            (camera, frustum_scene(42, 100_000, 3, &camera, &pose))
-        }
-        "room" => {
-            let camera = Camera::new(525.0, 525.0, 320.0, 240.0, 640, 480).unwrap();
-            (camera, room_scene(42, 100_000, 3, &camera, &pose))
-        }
-        other => panic!("unknown scene {other:?} (frustum or room)"),
-    };
+    let (camera, g) = benchmark_scene(scene).unwrap_or_else(|| panic!("unknown scene {scene:?} (frustum or room)"));
     let settings = RenderSettings::default();
     let mut rng = Rng::new(7);
     let v_color: Vec<f32> = (0..3 * camera.num_pixels()).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
