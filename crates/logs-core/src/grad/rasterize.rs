@@ -134,11 +134,8 @@ fn backward_tile<const DEPTH: bool, const OCCUPANCY: bool>(
     }
     by_last.sort_unstable_by(|a, b| b.cmp(a));
     let max_n = by_last[0].0 as usize;
-    debug_assert_eq!(
-        out.len(),
-        max_n,
-        "the tile's share of the entry buffer is its entries up to the last contributor"
-    );
+    // A hard check: the caller's `assume_written` is sound only if the loop below writes all of `out`.
+    assert_eq!(out.len(), max_n, "the tile's share of the entry buffer is its entries up to the last contributor");
     out_ids.write_copy_of_slice(&ids[..max_n]);
     let alpha_max = f32x8::splat(ALPHA_MAX);
     // Pixel-centre y of each tile row (the forward's arithmetic: `(ty·16 + r) + 0.5`).
