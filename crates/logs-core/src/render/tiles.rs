@@ -323,6 +323,28 @@ mod tests {
     }
 
     #[test]
+    fn depth_order_is_the_stable_sort_by_depth() {
+        // Many splats sharing a depth (ties keep index order), negative depths and ±0 among them, keys that
+        // differ in every 11-bit digit, and some splats not visible.
+        let mut rng = crate::rng::Rng::new(5);
+        let splats: Vec<Splat> = (0..50_000)
+            .map(|i| {
+                let depth = match i % 5 {
+                    0 => 2.0,
+                    1 => -0.0,
+                    2 => 0.0,
+                    _ => rng.uniform(-1.0, 50.0) as f32,
+                };
+                let visible = i % 7 != 3;
+                Splat { depth, tiles: [0, 0, u32::from(visible), 1], ..Default::default() }
+            })
+            .collect();
+        let mut want: Vec<u32> = (0..splats.len() as u32).filter(|&i| splats[i as usize].is_visible()).collect();
+        want.sort_by(|&a, &b| splats[a as usize].depth.total_cmp(&splats[b as usize].depth).then(a.cmp(&b)));
+        assert_eq!(depth_order(&splats), want);
+    }
+
+    #[test]
     fn binning_gives_the_plain_tile_lists_and_masks() {
         // An image of partial tiles; splats from pixel-sized to larger than the image, many sharing a depth
         // (ties keep index order) and more than one pass-1 chunk of them.
