@@ -15,17 +15,16 @@ use logs_core::jacobian::pose_jacobians;
 use logs_core::refine::{damped_step, Level, Objective, Query, RefineOptions};
 use logs_core::render::{render, RenderSettings};
 use logs_core::se3::{exp, Pose};
-use logs_core::synthetic::{frustum_scene, room_scene};
+use logs_core::synthetic::benchmark_scene;
 use logs_core::{Camera, Gaussians};
 use nalgebra::Vector6;
 
 fn benches(c: &mut Criterion) {
-    let camera = Camera::new(525.0, 525.0, 320.0, 240.0, 640, 480).unwrap();
+    // The benchmark scenes are seen from the identity pose, which is the truth the refinements start near.
     let truth = Pose::identity();
-    let g = room_scene(42, 100_000, 3, &camera, &truth);
+    let (camera, g) = benchmark_scene("room").expect("a benchmark scene");
     bench_scene(c, "room", &g, &camera, &truth, true);
-    let camera = Camera::new(499.2, 499.2, 320.0, 240.0, 640, 480).unwrap();
-    let g = frustum_scene(42, 100_000, 3, &camera, &truth);
+    let (camera, g) = benchmark_scene("frustum").expect("a benchmark scene");
     bench_scene(c, "frustum", &g, &camera, &truth, false);
 }
 

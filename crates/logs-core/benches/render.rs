@@ -8,24 +8,24 @@ use logs_core::grad::{backward, backward_pose, ImageCotangents};
 use logs_core::render::{project, rasterize, render, tiles, RenderSettings};
 use logs_core::rng::Rng;
 use logs_core::se3::Pose;
-use logs_core::synthetic::{frustum_scene, room_scene};
+use logs_core::synthetic::{benchmark_scene, room_scene};
 use logs_core::{Camera, Gaussians};
 
 /// "room": 100k flat, mostly opaque Gaussians on the walls of a textured room — what a trained indoor map
 /// looks like (compositing stops after a few dozen splats). "frustum": 100k Gaussians filling the view
-/// frustum at depths 2–6 ([`frustum_scene`], fx = 499.2, the scene of issue 13) — deep overlap, compositing
-/// stops after a few hundred splats. "room-part": the room's walls seen by a camera 2.5× wider (about 6 in 7
-/// Gaussians outside the view), rendered by the room's camera — a map of which one view sees a part, where
-/// culling what is outside the image matters.
+/// frustum at depths 2–6 (`benchmark_scene("frustum")`, fx = 499.2, the scene of issue 13) — deep overlap,
+/// compositing stops after a few hundred splats. "room-part": the room's walls seen by a camera 2.5× wider
+/// (about 6 in 7 Gaussians outside the view), rendered by the room's camera — a map of which one view sees a
+/// part, where culling what is outside the image matters.
 fn scenes() -> Vec<(&'static str, Gaussians, Camera, Pose)> {
     let pose = Pose::identity();
-    let room_camera = Camera::new(525.0, 525.0, 320.0, 240.0, 640, 480).unwrap();
+    let (room_camera, room) = benchmark_scene("room").expect("a benchmark scene");
     let wide_camera = Camera::new(210.0, 210.0, 320.0, 240.0, 640, 480).unwrap();
-    let frustum_camera = Camera::new(499.2, 499.2, 320.0, 240.0, 640, 480).unwrap();
+    let (frustum_camera, frustum) = benchmark_scene("frustum").expect("a benchmark scene");
     vec![
-        ("room", room_scene(42, 100_000, 3, &room_camera, &pose), room_camera, pose),
+        ("room", room, room_camera, pose),
         ("room-part", room_scene(42, 100_000, 3, &wide_camera, &pose), room_camera, pose),
-        ("frustum", frustum_scene(42, 100_000, 3, &frustum_camera, &pose), frustum_camera, pose),
+        ("frustum", frustum, frustum_camera, pose),
     ]
 }
 

@@ -96,20 +96,22 @@ pub const ROOM_CENTER: [f64; 3] = [0.0, 0.0, 2.5];
 
 /// The benchmarks' two fixed scenes, 100k Gaussians of SH degree 3 seen at 640×480 from the identity pose:
 /// `"frustum"` ([`frustum_scene`], fx = 499.2, issue 13's scene) and `"room"` ([`room_scene`], fx = 525), or
-/// `None` for another name. The profiling examples (`stage_times`, `digest`) take them by name.
+/// `None` for another name. The benchmarks and the profiling examples (`stage_times`, `digest`) take them by
+/// name, so that they all time the same scenes.
 pub fn benchmark_scene(name: &str) -> Option<(Camera, Gaussians)> {
     let pose = Pose::identity();
-    let fx = match name {
-        "frustum" => 499.2,
-        "room" => 525.0,
-        _ => return None,
-    };
-    let camera = Camera::new(fx, fx, 320.0, 240.0, 640, 480).expect("a valid camera");
-    let g = match name {
-        "frustum" => frustum_scene(42, 100_000, 3, &camera, &pose),
-        _ => room_scene(42, 100_000, 3, &camera, &pose),
-    };
-    Some((camera, g))
+    let camera = |fx| Camera::new(fx, fx, 320.0, 240.0, 640, 480).expect("a valid camera");
+    match name {
+        "frustum" => {
+            let camera = camera(499.2);
+            Some((camera, frustum_scene(42, 100_000, 3, &camera, &pose)))
+        }
+        "room" => {
+            let camera = camera(525.0);
+            Some((camera, room_scene(42, 100_000, 3, &camera, &pose)))
+        }
+        _ => None,
+    }
 }
 
 /// A textured room the way a trained map looks: flat Gaussians (σ about 1–3 cm in the wall, 2 mm across it),
