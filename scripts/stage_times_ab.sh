@@ -4,7 +4,8 @@
 #   scripts/stage_times_ab.sh OLD NEW STAGE [PAIRS=9] [RUNS=15]
 # OLD, NEW: `stage_times` binaries (copy target/release/examples/stage_times aside before rebuilding);
 # STAGE: a case of `stage_times` (rasterize, bin, project, forward, ...), timed on the frustum scene (or the
-# scene SCENE names: SCENE=room), RUNS runs each. Prints both builds' medians and minima and the median ratio NEW / OLD.
+# scene SCENE names: SCENE=room), RUNS runs each. Prints both builds' medians and minima and the median ratio
+# NEW / OLD.
 set -euo pipefail
 if [ $# -lt 3 ]; then
   echo "usage: $0 OLD NEW STAGE [PAIRS] [RUNS]" >&2
