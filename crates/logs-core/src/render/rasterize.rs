@@ -37,7 +37,7 @@ use rayon::prelude::*;
 use super::project::{Splat, ALPHA_MAX, ALPHA_MIN, TILE, T_MIN};
 use super::tiles::TileBins;
 use crate::camera::Camera;
-use crate::fastmath::{exp2_neg, exp2_neg_x8n, mul_add, mul_add_x8};
+use crate::fastmath::{exp2_neg, exp2_neg_x8n, mul_add, mul_add_x8, prefetch};
 use crate::unwritten::Unwritten;
 use wide::{f32x8, u32x8};
 
@@ -193,6 +193,8 @@ pub(crate) struct ChunkParams {
     pub opacity: [f32; CHUNK],
     pub color: [[f32; CHUNK]; 3],
     pub depth: [f32; CHUNK],
+    /// The entry's position in the tile list counted from 1, as f32 (exact below 2^24).
+    pub number: [f32; CHUNK],
 }
 
 impl ChunkParams {
@@ -204,12 +206,15 @@ impl ChunkParams {
             opacity: [0.0; CHUNK],
             color: [[0.0; CHUNK]; 3],
             depth: [0.0; CHUNK],
+            number: [0.0; CHUNK],
         }
     }
 
     #[inline]
-    pub(crate) fn gather(&mut self, ids: &[u32], splats: &[Splat]) {
+    /// The parameters of the entries `ids`, which start at position `first` of their tile list.
+    pub(crate) fn gather(&mut self, ids: &[u32], first: usize, splats: &[Splat]) {
         for (e, &id) in ids.iter().enumerate() {
+            self.number[e] = (first + e + 1) as f32;
             let s = &splats[id as usize];
             self.mx[e] = s.mean2d[0];
             self.my[e] = s.mean2d[1];
@@ -309,7 +314,11 @@ fn rasterize_tile(
             break;
         }
         let j1 = (j0 + CHUNK).min(ids.len());
-        params.gather(&ids[j0..j1], splats);
+        params.gather(&ids[j0..j1], j0, splats);
+        // The next chunk's splats lie far apart in memory: fetched while this chunk is walked.
+        for &id in &ids[j1..(j1 + CHUNK).min(ids.len())] {
+            prefetch(&splats[id as usize]);
+        }
         transpose_masks(&masks[j0..j1], live, &mut cover);
         let mut todo = live;
         while todo != 0 {
@@ -333,15 +342,17 @@ fn rasterize_tile(
                 // The transmittance after each entry, `T·(1 − α)` over the counting ones in order: one multiply
                 // per entry on the dependency chain, the stop tests and the sums off it. It only falls, so the
                 // entries from the first stop on fail the test too, and nothing after a stop counts.
-                let ok: [f32x8; BATCH] = std::array::from_fn(|b| av & counts[b]);
+                // The loops run over the whole batch, so that the compiler keeps its arrays in registers; the
+                // entries past `taken` count nowhere, which leaves every state as it was (`T·(1 − 0) = T`).
+                let ok: [f32x8; BATCH] = std::array::from_fn(|b| if b < taken { av & counts[b] } else { f32x8::ZERO });
                 let mut t_after = [tv; BATCH];
                 let mut t_k = tv;
-                for b in 0..taken {
+                for b in 0..BATCH {
                     t_k = transmittance_after_x8(t_k, alphas[b] & ok[b]);
                     t_after[b] = t_k;
                 }
                 let mut t_before = tv;
-                for b in 0..taken {
+                for b in 0..BATCH {
                     let e = batch[b];
                     let contrib = ok[b] & !t_after[b].simd_lt(t_min);
                     let w = (alphas[b] * t_before) & contrib;
@@ -350,10 +361,10 @@ fn rasterize_tile(
                     bv = mul_add_x8(w, f32x8::splat(params.color[2][e]), bv);
                     dv = mul_add_x8(w, f32x8::splat(params.depth[e]), dv);
                     tv = contrib.select(t_after[b], tv);
-                    nv = contrib.select(f32x8::splat((j0 + e + 1) as f32), nv);
+                    nv = contrib.select(f32x8::splat(params.number[e]), nv);
                     t_before = t_after[b];
                 }
-                av &= !t_after[taken - 1].simd_lt(t_min);
+                av &= !t_after[BATCH - 1].simd_lt(t_min);
                 if !av.any() {
                     live &= !(1 << v);
                     break 'walk;
