@@ -92,10 +92,12 @@ fn backward_tile<const DEPTH: bool, const OCCUPANCY: bool>(
 
     // Per vector (row v % 16, columns 8·(v / 16)..): cotangents (r, g, b, depth, occupancy), n_contrib, and
     // the state T, Q; pixels outside the image keep zero cotangents and n_contrib 0.
-    let mut v = [[f32x8::ZERO; TILE_VECS]; 5];
-    let mut n_contrib = [f32x8::ZERO; TILE_VECS];
-    let mut t_state = [f32x8::ZERO; TILE_VECS];
-    let mut q_state = [f32x8::ZERO; TILE_VECS];
+    // One spare slot past the tile's vectors, with n_contrib 0: a short batch's padding updates it, and
+    // nothing reads it back.
+    let mut v = [[f32x8::ZERO; TILE_VECS + 1]; 5];
+    let mut n_contrib = [f32x8::ZERO; TILE_VECS + 1];
+    let mut t_state = [f32x8::ZERO; TILE_VECS + 1];
+    let mut q_state = [f32x8::ZERO; TILE_VECS + 1];
     // Vectors by their largest n_contrib, to switch them on as the walk reaches their last contributor.
     let mut by_last: [(u32, u32); TILE_VECS] = [(0, 0); TILE_VECS];
     for k in 0..TILE_VECS {
@@ -165,7 +167,7 @@ fn backward_tile<const DEPTH: bool, const OCCUPANCY: bool>(
         let mut sum = [f32x8::ZERO; 10];
         while todo != 0 {
             // The α of up to BATCH vectors first ([`alpha_terms_x8n`]), then each vector's update in order. A
-            // short batch repeats its last vector, whose terms are then not used.
+            // short batch repeats its last vector's offsets for the α.
             let (batch, taken) = take_batch!(todo, BATCH);
             let offsets = batch.map(|k| {
                 let (r, h) = vector_row_half(k);
@@ -173,8 +175,10 @@ fn backward_tile<const DEPTH: bool, const OCCUPANCY: bool>(
             });
             let [gs, raws, alphas, counts] =
                 alpha_terms_x8n(offsets.map(|(dx, dy)| exponent_x8(coefs, dx, dy)), [s.opacity; BATCH]);
-            for b in 0..taken {
-                let k = batch[b];
+            // The loop runs over the whole batch, so that the compiler keeps its arrays in registers; the
+            // padding past `taken` updates the spare slot, where nothing counts (n_contrib 0), so it adds zeros.
+            for b in 0..BATCH {
+                let k = if b < taken { batch[b] } else { TILE_VECS };
                 let (dx, dy) = offsets[b];
                 let (g, raw, alpha) = (gs[b], raws[b], alphas[b]);
                 let ok = counts[b] & entry.simd_lt(n_contrib[k]);
