@@ -224,12 +224,19 @@ pub fn bin(splats: &[Splat], camera: &Camera) -> TileBins {
                 for ty in y0..y1 {
                     let rows_in = (camera.height - ty * TILE).min(TILE);
                     let spans = footprint.row_spans(ty, rows_in);
-                    for tx in x0..x1 {
-                        let mask = spans.tile_mask(&bounds[tx as usize]);
-                        if mask != 0 {
-                            rows[ty as usize].push((tx, id, mask));
-                        }
+                    // Written through the row's spare room (reserved above for every box tile), its length
+                    // kept in a register: a `push` stored it back per hit.
+                    let row = &mut rows[ty as usize];
+                    let len = row.len();
+                    let room = &mut row.spare_capacity_mut()[..(x1 - x0) as usize];
+                    let mut n = 0;
+                    for (slot_bounds, tx) in bounds[x0 as usize..x1 as usize].iter().zip(x0..) {
+                        let mask = spans.tile_mask(slot_bounds);
+                        room[n].write((tx, id, mask));
+                        n += usize::from(mask != 0);
                     }
+                    // SAFETY: the first `n` slots of the spare room were written just above.
+                    unsafe { row.set_len(len + n) };
                 }
             }
             rows
