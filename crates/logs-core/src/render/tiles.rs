@@ -63,18 +63,31 @@ fn depth_key(z: f32) -> u32 {
     }
 }
 
-/// The visible splats in increasing `(depth, index)` order: LSD radix sort (three 11-bit passes), stable.
+/// The visible splats in increasing `(depth, index)` order: LSD radix sort, stable, of the keys less their
+/// least, in as few passes of at most 12 bits as their range needs (two on a scene at depths 2–6, three at
+/// most), the keys built in parallel.
 fn depth_order(splats: &[Splat]) -> Vec<u32> {
-    let mut keys: Vec<(u32, u32)> = (0..splats.len() as u32)
-        .filter(|&i| splats[i as usize].is_visible())
-        .map(|i| (depth_key(splats[i as usize].depth), i))
+    let mut keys: Vec<(u32, u32)> = splats
+        .par_iter()
+        .enumerate()
+        .filter(|(_, s)| s.is_visible())
+        .map(|(i, s)| (depth_key(s.depth), i as u32))
         .collect();
+    let (least, most) = keys.iter().fold((u32::MAX, 0), |(lo, hi), &(k, _)| (lo.min(k), hi.max(k)));
+    let bits = 32 - most.saturating_sub(least).leading_zeros();
+    let passes = bits.div_ceil(12);
+    let width = if passes == 0 { 0 } else { bits.div_ceil(passes) };
+    let digit_mask = (1u32 << width) - 1;
+    for key in &mut keys {
+        key.0 -= least;
+    }
     let mut other = vec![(0u32, 0u32); keys.len()];
-    for pass in 0..3 {
-        let shift = 11 * pass;
-        let mut counts = [0u32; 2048];
+    let mut counts = vec![0u32; 1 << width];
+    for pass in 0..passes {
+        let shift = width * pass;
+        counts.fill(0);
         for &(k, _) in &keys {
-            counts[((k >> shift) & 2047) as usize] += 1;
+            counts[((k >> shift) & digit_mask) as usize] += 1;
         }
         let mut sum = 0;
         for c in counts.iter_mut() {
@@ -83,7 +96,7 @@ fn depth_order(splats: &[Splat]) -> Vec<u32> {
             sum += n;
         }
         for &(k, i) in &keys {
-            let slot = &mut counts[((k >> shift) & 2047) as usize];
+            let slot = &mut counts[((k >> shift) & digit_mask) as usize];
             other[*slot as usize] = (k, i);
             *slot += 1;
         }
@@ -349,6 +362,14 @@ mod tests {
         let mut want: Vec<u32> = (0..splats.len() as u32).filter(|&i| splats[i as usize].is_visible()).collect();
         want.sort_by(|&a, &b| splats[a as usize].depth.total_cmp(&splats[b as usize].depth).then(a.cmp(&b)));
         assert_eq!(depth_order(&splats), want);
+        // Keys of a narrow range (depths 2–6: two passes) and of one value (no pass) sort the same way.
+        let narrow: Vec<Splat> = splats.iter().map(|s| Splat { depth: 2.0 + s.depth.abs() % 4.0, ..*s }).collect();
+        let mut want: Vec<u32> = (0..narrow.len() as u32).filter(|&i| narrow[i as usize].is_visible()).collect();
+        want.sort_by(|&a, &b| narrow[a as usize].depth.total_cmp(&narrow[b as usize].depth).then(a.cmp(&b)));
+        assert_eq!(depth_order(&narrow), want);
+        let flat: Vec<Splat> = splats.iter().map(|s| Splat { depth: 3.0, ..*s }).collect();
+        let want: Vec<u32> = (0..flat.len() as u32).filter(|&i| flat[i as usize].is_visible()).collect();
+        assert_eq!(depth_order(&flat), want);
     }
 
     #[test]
