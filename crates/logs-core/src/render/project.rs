@@ -33,6 +33,7 @@ use crate::camera::Camera;
 use crate::gaussians::{GaussianSet, Gaussians};
 use crate::se3::Pose;
 use crate::sh;
+use crate::unwritten::{filled, Unwritten};
 
 use super::project_x8::{local_covariance_x8, mat_vec, padded_group, splat_matrix, splats_x8, Lanes};
 
@@ -611,8 +612,11 @@ fn project_chunks(
     settings: &RenderSettings,
 ) -> Vec<Splat> {
     let view = View::<f32>::new(camera, cam_from_world);
-    let mut splats = vec![Splat::default(); gaussians.len()];
-    splats.par_chunks_mut(CHUNK).enumerate().for_each(|(c, out)| {
+    // Not filled first: each task fills its own chunk (while it is in its cache), then writes the kept splats.
+    let poison = Splat { depth: f32::NAN, ..Splat::default() };
+    let mut splats = Unwritten::new(gaussians.len(), poison);
+    splats.slots().par_chunks_mut(CHUNK).enumerate().for_each(|(c, out)| {
+        let out = filled(out, Splat::default());
         let (first, len) = (CHUNK * c, out.len());
         let (mut opacity, mut var_max, mut level) = ([0.0f32; CHUNK], [0.0f32; CHUNK], [0.0f32; CHUNK]);
         match prepared {
@@ -665,7 +669,8 @@ fn project_chunks(
             });
         }
     });
-    splats
+    // SAFETY: the chunks cover the buffer, and each task filled its own.
+    unsafe { splats.assume_written() }
 }
 
 #[cfg(test)]
