@@ -63,16 +63,34 @@ fn depth_key(z: f32) -> u32 {
     }
 }
 
+/// Splats per task when the sort keys are made.
+const KEY_CHUNK: usize = 8192;
+
 /// The visible splats in increasing `(depth, index)` order: LSD radix sort, stable, of the keys less their
 /// least, in as few passes of at most 12 bits as their range needs (two on a scene at depths 2–6, three at
-/// most), the keys built in parallel.
+/// most), the keys made in parallel.
 fn depth_order(splats: &[Splat]) -> Vec<u32> {
-    let mut keys: Vec<(u32, u32)> = splats
-        .par_iter()
-        .enumerate()
-        .filter(|(_, s)| s.is_visible())
-        .map(|(i, s)| (depth_key(s.depth), i as u32))
-        .collect();
+    // The keys in parallel, straight into one buffer: each chunk's visible count first, then its keys into
+    // its part. (A rayon `collect` of the filtered keys made the allocator hand pages back and fault them in
+    // again on every render of the room scene: 4k page faults per forward.)
+    let visible: Vec<usize> =
+        splats.par_chunks(KEY_CHUNK).map(|chunk| chunk.iter().filter(|s| s.is_visible()).count()).collect();
+    let mut keys = Unwritten::new(visible.iter().sum(), (u32::MAX, u32::MAX));
+    let mut parts = Vec::with_capacity(visible.len());
+    let mut rest = keys.slots();
+    for &n in &visible {
+        let (part, tail) = std::mem::take(&mut rest).split_at_mut(n);
+        parts.push(part);
+        rest = tail;
+    }
+    splats.par_chunks(KEY_CHUNK).zip(parts).enumerate().for_each(|(c, (chunk, part))| {
+        let visible = chunk.iter().enumerate().filter(|(_, s)| s.is_visible());
+        for (slot, (i, s)) in part.iter_mut().zip(visible) {
+            slot.write((depth_key(s.depth), (c * KEY_CHUNK + i) as u32));
+        }
+    });
+    // SAFETY: the parts cover the buffer, and each chunk wrote one key per visible splat into its own part.
+    let mut keys = unsafe { keys.assume_written() };
     let (least, most) = keys.iter().fold((u32::MAX, 0), |(lo, hi), &(k, _)| (lo.min(k), hi.max(k)));
     let bits = 32 - most.saturating_sub(least).leading_zeros();
     let passes = bits.div_ceil(12);
