@@ -137,7 +137,7 @@ pub(crate) fn transmittance_after_x8(t: f32x8, alpha: f32x8) -> f32x8 {
 }
 
 /// `take_batch!(bits, N)`: the lowest `N` set bits of the `u64` variable `bits`, taken out of it, as
-/// `([usize; N], taken)`; a short batch repeats its last index (whose results the caller then does not use).
+/// `([usize; N], taken)`; a short batch repeats its last index (which the caller then masks out or replaces).
 /// `bits` must not be empty. A macro, not a function: through a `&mut` the compiler kept `bits` in memory,
 /// which cost the rasterizer loops that use it 5–10 %.
 macro_rules! take_batch {
@@ -183,35 +183,39 @@ struct TileOut<'a> {
 pub(crate) const CHUNK: usize = 64;
 /// Entries whose α a vector computes together before compositing them ([`chunk_alphas_x8n`]).
 const BATCH: usize = 8;
+/// The [`ChunkParams`] slot whose colour and depth a short batch's padding adds (times a zero weight): all
+/// zeros, so the padding adds nothing whatever the real entries hold (an infinite colour included).
+const PAD: usize = CHUNK;
 
-/// The compositing parameters of up to [`CHUNK`] consecutive entries of a tile list.
+/// The compositing parameters of up to [`CHUNK`] consecutive entries of a tile list, and one more slot,
+/// [`PAD`], that stays all zeros.
 pub(crate) struct ChunkParams {
-    pub mx: [f32; CHUNK],
-    pub my: [f32; CHUNK],
+    pub mx: [f32; CHUNK + 1],
+    pub my: [f32; CHUNK + 1],
     /// [`exponent_coefs`] of the conic.
-    pub coefs: [[f32; CHUNK]; 3],
-    pub opacity: [f32; CHUNK],
-    pub color: [[f32; CHUNK]; 3],
-    pub depth: [f32; CHUNK],
+    pub coefs: [[f32; CHUNK + 1]; 3],
+    pub opacity: [f32; CHUNK + 1],
+    pub color: [[f32; CHUNK + 1]; 3],
+    pub depth: [f32; CHUNK + 1],
     /// The entry's position in the tile list counted from 1, as f32 (exact below 2^24).
-    pub number: [f32; CHUNK],
+    pub number: [f32; CHUNK + 1],
 }
 
 impl ChunkParams {
     pub(crate) fn new() -> Self {
         Self {
-            mx: [0.0; CHUNK],
-            my: [0.0; CHUNK],
-            coefs: [[0.0; CHUNK]; 3],
-            opacity: [0.0; CHUNK],
-            color: [[0.0; CHUNK]; 3],
-            depth: [0.0; CHUNK],
-            number: [0.0; CHUNK],
+            mx: [0.0; CHUNK + 1],
+            my: [0.0; CHUNK + 1],
+            coefs: [[0.0; CHUNK + 1]; 3],
+            opacity: [0.0; CHUNK + 1],
+            color: [[0.0; CHUNK + 1]; 3],
+            depth: [0.0; CHUNK + 1],
+            number: [0.0; CHUNK + 1],
         }
     }
 
-    #[inline]
     /// The parameters of the entries `ids`, which start at position `first` of their tile list.
+    #[inline]
     pub(crate) fn gather(&mut self, ids: &[u32], first: usize, splats: &[Splat]) {
         for (e, &id) in ids.iter().enumerate() {
             self.number[e] = (first + e + 1) as f32;
@@ -336,14 +340,16 @@ fn rasterize_tile(
             'walk: while entries != 0 {
                 // The α of the next BATCH entries first, their exponentials interleaved: each is a chain of
                 // about 20 dependent operations that the compositing waits for, and the CPU does not look far
-                // enough ahead to overlap them by itself. A short batch repeats its last entry.
+                // enough ahead to overlap them by itself. A short batch repeats its last entry for the α.
                 let (batch, taken) = take_batch!(entries, BATCH);
                 let [alphas, counts] = chunk_alphas_x8n(&params, &batch, x, y);
                 // The transmittance after each entry, `T·(1 − α)` over the counting ones in order: one multiply
                 // per entry on the dependency chain, the stop tests and the sums off it. It only falls, so the
                 // entries from the first stop on fail the test too, and nothing after a stop counts.
                 // The loops run over the whole batch, so that the compiler keeps its arrays in registers; the
-                // entries past `taken` count nowhere, which leaves every state as it was (`T·(1 − 0) = T`).
+                // entries past `taken` count nowhere and add the all-zero `PAD`'s terms, which leaves every state
+                // as it was (`T·(1 − 0) = T`, `+0·0` added to sums that are never −0, whatever colour the
+                // repeated entry has).
                 let ok: [f32x8; BATCH] = std::array::from_fn(|b| if b < taken { av & counts[b] } else { f32x8::ZERO });
                 let mut t_after = [tv; BATCH];
                 let mut t_k = tv;
@@ -353,7 +359,7 @@ fn rasterize_tile(
                 }
                 let mut t_before = tv;
                 for b in 0..BATCH {
-                    let e = batch[b];
+                    let e = if b < taken { batch[b] } else { PAD };
                     let contrib = ok[b] & !t_after[b].simd_lt(t_min);
                     let w = (alphas[b] * t_before) & contrib;
                     rv = mul_add_x8(w, f32x8::splat(params.color[0][e]), rv);
@@ -526,6 +532,34 @@ mod tests {
         assert_eq!(bits(&fast.occupancy), bits(&plain.occupancy));
         assert_eq!(bits(&fast.final_t), bits(&plain.final_t));
         assert_eq!(fast.n_contrib, plain.n_contrib);
+    }
+
+    #[test]
+    fn a_short_batch_adds_nothing_even_after_an_infinite_colour() {
+        // Faint splats over the whole image, so that every one counts at every pixel; the last of each list
+        // has an infinite red. Lists of every length up to past a batch of eight end in a short batch
+        // (except eight), whose padding must add nothing: the plain loop's `inf`, not `0·inf = NaN`.
+        let camera = Camera::new(60.0, 60.0, 16.0, 12.0, 32, 24).unwrap();
+        for n in 1..=10 {
+            let splats: Vec<Splat> = (0..n)
+                .map(|k| Splat {
+                    mean2d: [16.0, 12.0],
+                    conic: [1e-4, 0.0, 1e-4],
+                    depth: 1.0 + k as f32,
+                    opacity: 0.05,
+                    color: if k + 1 == n { [f32::INFINITY, 0.5, 0.25] } else { [0.3, 0.6, 0.9] },
+                    tiles: [0, 0, 2, 2],
+                    extent: [1e3, 1e3],
+                })
+                .collect();
+            let bins = crate::render::tiles::bin(&splats, &camera);
+            let fast = rasterize(&splats, &bins, &camera, [0.0; 3]);
+            let (plain, _) = rasterize_plain(&splats, &bins, &camera, [0.0; 3]);
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert!(plain.color.iter().step_by(3).all(|&r| r == f32::INFINITY), "every pixel counts every splat");
+            assert_eq!(bits(&fast.color), bits(&plain.color), "{n} splats");
+            assert_eq!(bits(&fast.depth), bits(&plain.depth), "{n} splats");
+        }
     }
 
     #[test]

@@ -377,17 +377,26 @@ mod tests {
                 Splat { depth, tiles: [0, 0, u32::from(visible), 1], ..Default::default() }
             })
             .collect();
-        let mut want: Vec<u32> = (0..splats.len() as u32).filter(|&i| splats[i as usize].is_visible()).collect();
-        want.sort_by(|&a, &b| splats[a as usize].depth.total_cmp(&splats[b as usize].depth).then(a.cmp(&b)));
-        assert_eq!(depth_order(&splats), want);
-        // Keys of a narrow range (depths 2–6: two passes) and of one value (no pass) sort the same way.
-        let narrow: Vec<Splat> = splats.iter().map(|s| Splat { depth: 2.0 + s.depth.abs() % 4.0, ..*s }).collect();
-        let mut want: Vec<u32> = (0..narrow.len() as u32).filter(|&i| narrow[i as usize].is_visible()).collect();
-        want.sort_by(|&a, &b| narrow[a as usize].depth.total_cmp(&narrow[b as usize].depth).then(a.cmp(&b)));
-        assert_eq!(depth_order(&narrow), want);
-        let flat: Vec<Splat> = splats.iter().map(|s| Splat { depth: 3.0, ..*s }).collect();
-        let want: Vec<u32> = (0..flat.len() as u32).filter(|&i| flat[i as usize].is_visible()).collect();
-        assert_eq!(depth_order(&flat), want);
+        let stable_sort = |splats: &[Splat]| {
+            let mut order: Vec<u32> = (0..splats.len() as u32).filter(|&i| splats[i as usize].is_visible()).collect();
+            order.sort_by(|&a, &b| splats[a as usize].depth.total_cmp(&splats[b as usize].depth).then(a.cmp(&b)));
+            order
+        };
+        let with_depth = |depth: &dyn Fn(usize, &Splat) -> f32| -> Vec<Splat> {
+            splats.iter().enumerate().map(|(i, s)| Splat { depth: depth(i, s), ..*s }).collect()
+        };
+        // Keys of the full range (three passes), of depths 2–6 (two), of a few hundred values (one), of one
+        // value (none); and no visible splat at all.
+        for case in [
+            splats.clone(),
+            with_depth(&|_, s| 2.0 + s.depth.abs() % 4.0),
+            with_depth(&|i, _| f32::from_bits(2.0f32.to_bits() + (i % 300) as u32)),
+            with_depth(&|_, _| 3.0),
+        ] {
+            assert_eq!(depth_order(&case), stable_sort(&case));
+        }
+        let hidden: Vec<Splat> = splats.iter().map(|s| Splat { tiles: [0, 0, 0, 1], ..*s }).collect();
+        assert!(depth_order(&hidden).is_empty());
     }
 
     #[test]
