@@ -50,12 +50,25 @@ pub(crate) fn filled<T: Copy>(slots: &mut [MaybeUninit<T>], value: T) -> &mut [T
     unsafe { &mut *(slots as *mut [MaybeUninit<T>] as *mut [T]) }
 }
 
+/// `slots` cut into consecutive parts of the given lengths, one per task of a pass that writes each part (the
+/// lengths sum to at most `slots.len()`).
+pub(crate) fn split_lengths<T>(mut slots: &mut [T], lengths: impl IntoIterator<Item = usize>) -> Vec<&mut [T]> {
+    lengths
+        .into_iter()
+        .map(|len| {
+            let (part, rest) = std::mem::take(&mut slots).split_at_mut(len);
+            slots = rest;
+            part
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     #[test]
-    fn written_slots_become_the_values_and_debug_builds_poison_the_rest() {
+    fn written_slots_become_the_values_parts_split_in_order_and_debug_builds_poison_the_rest() {
         let mut buf = Unwritten::new(5, f32::NAN);
         for (k, slot) in buf.slots().iter_mut().enumerate() {
             slot.write(k as f32);
@@ -65,6 +78,13 @@ mod tests {
         filled(&mut buf.slots()[1..], 0)[1] = 5;
         buf.slots()[0].write(1);
         assert_eq!(unsafe { buf.assume_written() }, [1, 0, 5, 0]);
+        let mut values = [0u8; 6];
+        let parts = split_lengths(&mut values, [1, 0, 3]);
+        assert_eq!(parts.iter().map(|p| p.len()).collect::<Vec<_>>(), [1, 0, 3]);
+        for (k, part) in parts.into_iter().enumerate() {
+            part.fill(k as u8 + 1);
+        }
+        assert_eq!(values, [1, 3, 3, 3, 0, 0]);
         if cfg!(debug_assertions) {
             let mut buf = Unwritten::new(3, 7u32);
             buf.slots()[1].write(1);

@@ -33,7 +33,7 @@ use crate::render::rasterize::{
     alpha_terms_x8n, exponent_coefs, exponent_x8, take_batch, tile_columns, vector_row_half, TILE_VECS,
 };
 use crate::render::RenderState;
-use crate::unwritten::Unwritten;
+use crate::unwritten::{split_lengths, Unwritten};
 use wide::f32x8;
 
 /// Vectors whose α an entry computes together before updating them ([`alpha_terms_x8n`]). Four, not the
@@ -261,16 +261,11 @@ pub fn rasterize_backward(state: &RenderState, cot: &ImageCotangents) -> SplatGr
     let used = entries_used(state);
     let total: usize = used.iter().map(|&n| n as usize).sum();
     let (mut entry_grads, mut entry_ids) = (Unwritten::new(total, [f32::NAN; 10]), Unwritten::new(total, u32::MAX));
-    let mut per_tile = Vec::with_capacity(bins.num_tiles());
-    let (mut rest, mut rest_ids) = (entry_grads.slots(), entry_ids.slots());
-    for &n in &used {
-        let (head, tail) = rest.split_at_mut(n as usize);
-        let (head_ids, tail_ids) = rest_ids.split_at_mut(n as usize);
-        per_tile.push((head, head_ids));
-        (rest, rest_ids) = (tail, tail_ids);
-    }
+    let lengths = || used.iter().map(|&n| n as usize);
+    let tile_grads = split_lengths(entry_grads.slots(), lengths());
+    let tile_ids = split_lengths(entry_ids.slots(), lengths());
     let (depth, occupancy) = (cot.v_depth.is_some(), cot.v_occupancy.is_some());
-    per_tile.into_par_iter().enumerate().for_each(|(t, (out, out_ids))| {
+    tile_grads.into_par_iter().zip(tile_ids).enumerate().for_each(|(t, (out, out_ids))| {
         let (tx, ty) = (t as u32 % bins.tiles_x, t as u32 / bins.tiles_x);
         match (depth, occupancy) {
             (false, false) => backward_tile::<false, false>(tx, ty, t, state, cot, out, out_ids),

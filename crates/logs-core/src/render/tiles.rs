@@ -22,7 +22,7 @@ use wide::f32x8;
 
 use super::project::{Splat, ALPHA_MIN, TILE};
 use crate::camera::Camera;
-use crate::unwritten::Unwritten;
+use crate::unwritten::{split_lengths, Unwritten};
 
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct TileBins {
@@ -76,13 +76,7 @@ fn depth_order(splats: &[Splat]) -> Vec<u32> {
     let visible: Vec<usize> =
         splats.par_chunks(KEY_CHUNK).map(|chunk| chunk.iter().filter(|s| s.is_visible()).count()).collect();
     let mut keys = Unwritten::new(visible.iter().sum(), (u32::MAX, u32::MAX));
-    let mut parts = Vec::with_capacity(visible.len());
-    let mut rest = keys.slots();
-    for &n in &visible {
-        let (part, tail) = std::mem::take(&mut rest).split_at_mut(n);
-        parts.push(part);
-        rest = tail;
-    }
+    let parts = split_lengths(keys.slots(), visible.iter().copied());
     splats.par_chunks(KEY_CHUNK).zip(parts).enumerate().for_each(|(c, (chunk, part))| {
         let visible = chunk.iter().enumerate().filter(|(_, s)| s.is_visible());
         for (slot, (i, s)) in part.iter_mut().zip(visible) {
@@ -280,16 +274,11 @@ pub fn bin(splats: &[Splat], camera: &Camera) -> TileBins {
     let total: usize = row_len.iter().sum();
     // Not zeroed first: the counting sort writes every slot of every row once.
     let (mut ids, mut masks) = (Unwritten::new(total, u32::MAX), Unwritten::new(total, 0));
-    let mut parts = Vec::with_capacity(tiles_y);
-    let (mut ids_rest, mut masks_rest) = (ids.slots(), masks.slots());
-    for &len in &row_len {
-        let (row_ids, rest) = std::mem::take(&mut ids_rest).split_at_mut(len);
-        let (row_masks, rest_masks) = std::mem::take(&mut masks_rest).split_at_mut(len);
-        (ids_rest, masks_rest) = (rest, rest_masks);
-        parts.push((row_ids, row_masks));
-    }
-    let row_counts: Vec<Vec<u32>> = parts
+    let (row_ids, row_masks) =
+        (split_lengths(ids.slots(), row_len.iter().copied()), split_lengths(masks.slots(), row_len.iter().copied()));
+    let row_counts: Vec<Vec<u32>> = row_ids
         .into_par_iter()
+        .zip(row_masks)
         .enumerate()
         .map(|(ty, (row_ids, row_masks))| {
             let hits = || chunk_hits.iter().flat_map(|c| c[ty].iter());
