@@ -36,16 +36,29 @@ pub fn exp2_neg(x: f32) -> f32 {
 
 /// [`exp2_neg`] of `N` vectors, each step applied to all of them before the next, so that their `N`
 /// dependency chains overlap (the CPU does not look far enough ahead to overlap them one at a time). The same
-/// operations per lane, so the same bits.
+/// operations per lane, so the same bits, whatever `UNROLL` says: Horner's five steps written out (`true`; the
+/// forward walk's and the Jacobians' choice: `rasterize` 0.965 and a Gauss-Newton iteration 0.980 against
+/// the loop, side by side) or left as a loop (`false`; LLVM keeps this iterator chain rolled). The raster
+/// backward keeps the loop: unrolled it ran 9 % fewer instructions but took 1.13–1.17× as long, side by side,
+/// with the samples piling up behind its divisions.
 #[inline(always)]
-pub fn exp2_neg_x8n<const N: usize>(x: [f32x8; N]) -> [f32x8; N] {
+pub fn exp2_neg_x8n<const N: usize, const UNROLL: bool>(x: [f32x8; N]) -> [f32x8; N] {
     let x = x.map(|x| x.fast_max(f32x8::splat(EXP2_MIN)).fast_min(f32x8::ZERO));
     let shifted = x.map(|x| x + f32x8::splat(MAGIC));
     let f: [f32x8; N] = std::array::from_fn(|k| x[k] - (shifted[k] - f32x8::splat(MAGIC)));
     let mut p = [f32x8::splat(EXP2_POLY[4]); N];
-    for &c in EXP2_POLY[..4].iter().rev().chain([1.0f32].iter()) {
+    let mut step = |c: f32| {
         for k in 0..N {
             p[k] = mul_add_x8(p[k], f[k], f32x8::splat(c));
+        }
+    };
+    if UNROLL {
+        for c in [EXP2_POLY[3], EXP2_POLY[2], EXP2_POLY[1], EXP2_POLY[0], 1.0] {
+            step(c);
+        }
+    } else {
+        for &c in EXP2_POLY[..4].iter().rev().chain([1.0f32].iter()) {
+            step(c);
         }
     }
     std::array::from_fn(|k| {
@@ -105,10 +118,13 @@ mod tests {
             let xs: [[f32; 8]; N] = std::array::from_fn(|v| {
                 std::array::from_fn(|l| -130.0 * ((k * 8 * N + 8 * v + l) as f32 / (2_500.0 * 8.0 * N as f32)) + 0.5)
             });
-            let many = exp2_neg_x8n(xs.map(f32x8::from));
+            let unrolled = exp2_neg_x8n::<N, true>(xs.map(f32x8::from));
+            let rolled = exp2_neg_x8n::<N, false>(xs.map(f32x8::from));
             for v in 0..N {
                 for l in 0..8 {
-                    assert_eq!(many[v].to_array()[l].to_bits(), exp2_neg(xs[v][l]).to_bits(), "x = {}", xs[v][l]);
+                    let want = exp2_neg(xs[v][l]).to_bits();
+                    assert_eq!(unrolled[v].to_array()[l].to_bits(), want, "x = {}", xs[v][l]);
+                    assert_eq!(rolled[v].to_array()[l].to_bits(), want, "x = {}", xs[v][l]);
                 }
             }
         }

@@ -551,8 +551,10 @@ fn tile_jacobians<const DEPTH: bool>(
                 let (batch, taken) = take_batch!(reach_bits, JBATCH);
                 let offsets =
                     batch.map(|k| (xs[k] - f32x8::splat(mx), (rows_of[k] + f32x8::splat(y0)) - f32x8::splat(my)));
-                let [_, raws, alphas, counts] =
-                    alpha_terms_x8n(offsets.map(|(dx, dy)| exponent_x8(coefs, dx, dy)), [s.opacity; JBATCH]);
+                let [_, raws, alphas, counts] = alpha_terms_x8n::<JBATCH, true>(
+                    offsets.map(|(dx, dy)| exponent_x8(coefs, dx, dy)),
+                    [s.opacity; JBATCH],
+                );
                 for b in 0..taken {
                     let k = batch[b];
                     let (dx, dy) = offsets[b];

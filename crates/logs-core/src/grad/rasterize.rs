@@ -174,7 +174,7 @@ fn backward_tile<const DEPTH: bool, const OCCUPANCY: bool>(
                 (xs[h] - f32x8::splat(mx), f32x8::splat(row_y[r] - my))
             });
             let [gs, raws, alphas, counts] =
-                alpha_terms_x8n(offsets.map(|(dx, dy)| exponent_x8(coefs, dx, dy)), [s.opacity; BATCH]);
+                alpha_terms_x8n::<BATCH, false>(offsets.map(|(dx, dy)| exponent_x8(coefs, dx, dy)), [s.opacity; BATCH]);
             // The loop runs over the whole batch, so that the compiler keeps its arrays in registers; the
             // padding past `taken` updates the spare slot, where nothing counts (n_contrib 0), so it adds zeros.
             for b in 0..BATCH {

@@ -117,12 +117,15 @@ pub(crate) fn exponent_x8(coefs: [f32; 3], dx: f32x8, dy: f32x8) -> f32x8 {
 
 /// The per-lane terms of `N` (exponent, opacity) pairs, the exponent `power·log₂e` ([`exponent_x8`]):
 /// `G = exp(power)`, the raw `opacity·G`, the clamped α, and the mask of lanes where it counts (`power ≤ 0`
-/// and `α ≥ 1/255`). The `N` exponentials are interleaved ([`exp2_neg_x8n`]): each is a chain of a dozen
-/// dependent operations, and the CPU does not look far enough ahead to overlap them one at a time. Lane for
-/// lane the operations of [`splat_alpha`].
+/// and `α ≥ 1/255`). The `N` exponentials are interleaved ([`exp2_neg_x8n`], which says what `UNROLL` does):
+/// each is a chain of a dozen dependent operations, and the CPU does not look far enough ahead to overlap them
+/// one at a time. Lane for lane the operations of [`splat_alpha`].
 #[inline(always)]
-pub(crate) fn alpha_terms_x8n<const N: usize>(exponent: [f32x8; N], opacity: [f32; N]) -> [[f32x8; N]; 4] {
-    let g = exp2_neg_x8n(exponent);
+pub(crate) fn alpha_terms_x8n<const N: usize, const UNROLL: bool>(
+    exponent: [f32x8; N],
+    opacity: [f32; N],
+) -> [[f32x8; N]; 4] {
+    let g = exp2_neg_x8n::<N, UNROLL>(exponent);
     let raw: [f32x8; N] = std::array::from_fn(|k| f32x8::splat(opacity[k]) * g[k]);
     let alpha = raw.map(|r| r.fast_min(f32x8::splat(ALPHA_MAX)));
     let counts = std::array::from_fn(|k| exponent[k].simd_le(f32x8::ZERO) & alpha[k].simd_ge(f32x8::splat(ALPHA_MIN)));
@@ -266,7 +269,7 @@ fn chunk_alphas_x8n<const N: usize>(p: &ChunkParams, entries: &[usize; N], x: f3
         let coefs = [p.coefs[0][e], p.coefs[1][e], p.coefs[2][e]];
         exponent_x8(coefs, x - f32x8::splat(p.mx[e]), f32x8::splat(y - p.my[e]))
     });
-    let [_, _, alpha, counts] = alpha_terms_x8n(exponent, entries.map(|e| p.opacity[e]));
+    let [_, _, alpha, counts] = alpha_terms_x8n::<N, true>(exponent, entries.map(|e| p.opacity[e]));
     [alpha, counts]
 }
 
@@ -637,7 +640,7 @@ mod tests {
             let xs = f32x8::from(std::array::from_fn::<f32, 8, _>(|l| x0 + l as f32));
             let exponent =
                 exponent_x8(exponent_coefs(s.conic), xs - f32x8::splat(s.mean2d[0]), f32x8::splat(y - s.mean2d[1]));
-            let [_, _, [alpha], [counts]] = alpha_terms_x8n([exponent], [s.opacity]);
+            let [_, _, [alpha], [counts]] = alpha_terms_x8n::<1, true>([exponent], [s.opacity]);
             let (alpha, counts) = (alpha.to_array(), counts.to_bitmask());
             for l in 0..8 {
                 let want = splat_alpha(&s, x0 + l as f32, y);
