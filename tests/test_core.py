@@ -66,6 +66,24 @@ def test_render_shapes_dtypes_and_value_ranges(camera, room):
     assert out.num_intersections > len(room) // 2
 
 
+def test_render_images_are_shared_read_only_arrays_that_outlive_the_result(camera, room):
+    out = _core.render(room, camera, np.eye(4))
+    want = [out.color.copy(), out.depth.copy(), out.occupancy.copy()]
+    images = [out.color, out.depth, out.occupancy]
+    assert images[0] is out.color, "every access returns the same array, not a copy"
+    for image in images:
+        assert not image.flags.writeable
+        with pytest.raises(ValueError, match="read-only"):
+            image[0, 0] = 1.0
+    del out
+    # The arrays own the render's buffers: they stay valid once the result is gone.
+    for image, copy in zip(images, want, strict=True):
+        np.testing.assert_array_equal(image, copy)
+    writable = images[0].copy()
+    writable *= 2.0
+    np.testing.assert_array_equal(writable, 2.0 * want[0])
+
+
 def test_backward_shapes_and_pose_only_path(camera, room):
     out = _core.render(room, camera, np.eye(4))
     rng = np.random.default_rng(0)
