@@ -184,9 +184,15 @@ pub(crate) fn colors_x8(
     let mut sum = [f32x8::splat(0.5); 3];
     for j0 in (0..k3).step_by(8) {
         let m = (k3 - j0).min(8);
+        // A whole block is loaded as one array: the copy of a run-time length `m` was a `memcpy` call per row
+        // and block (2 % of a forward's samples).
         let block: [f32x8; 8] = std::array::from_fn(|l| {
+            let row = &rows[l][j0..j0 + m];
             let mut v = [0f32; 8];
-            v[..m].copy_from_slice(&rows[l][j0..j0 + m]);
+            match <&[f32; 8]>::try_from(row) {
+                Ok(whole) => v = *whole,
+                Err(_) => v[..m].copy_from_slice(row),
+            }
             f32x8::from(v)
         });
         // `coefficient[i]`: coefficient `j0 + i` of the eight Gaussians.
