@@ -71,6 +71,28 @@ pub struct SplatGrads {
 /// Per list entry: `[v_mx, v_my, v_a, v_b, v_c, v_opacity, v_r, v_g, v_b, v_z]`.
 type EntryGrad = [f32; 10];
 
+/// Fetch the image rows tile `(tx, ty)` reads first (colour and depth cotangents, final transmittance, counts)
+/// while the tile before it is walked: each tile starts by reading 16 row segments far apart in memory.
+/// Only whole tiles inside the image; a no-op past the last column.
+#[inline]
+fn prefetch_tile_inputs(tx: u32, ty: u32, state: &RenderState, cot: &ImageCotangents) {
+    let (width, height) = (state.camera.width, state.camera.height);
+    if (tx + 1) * TILE > width || (ty + 1) * TILE > height {
+        return;
+    }
+    for r in 0..TS {
+        let o = (ty as usize * TS + r) * width as usize + tx as usize * TS;
+        let rgb: &[f32; 3 * TS] = cot.v_color[3 * o..3 * (o + TS)].try_into().expect("a row's colours");
+        prefetch(rgb);
+        let row = o..o + TS;
+        prefetch::<[f32; TS]>(state.final_t[row.clone()].try_into().expect("a row"));
+        prefetch::<[u32; TS]>(state.n_contrib[row.clone()].try_into().expect("a row"));
+        if let Some(d) = cot.v_depth {
+            prefetch::<[f32; TS]>(d[row].try_into().expect("a row"));
+        }
+    }
+}
+
 /// One tile's backward; `DEPTH` / `OCCUPANCY`: whether those cotangents are given (else they are zero and
 /// their terms are skipped).
 fn backward_tile<const DEPTH: bool, const OCCUPANCY: bool>(
@@ -86,6 +108,7 @@ fn backward_tile<const DEPTH: bool, const OCCUPANCY: bool>(
     let (ids, masks) = (bins.tile(t), bins.tile_masks(t));
     let width = state.camera.width as usize;
     let cols = (state.camera.width - tx * TILE).min(TILE) as usize;
+    prefetch_tile_inputs(tx + 1, ty, state, cot);
     let rows = (state.camera.height - ty * TILE).min(TILE) as usize;
     let bg = state.settings.background;
     let xs = tile_columns(tx);
@@ -104,7 +127,29 @@ fn backward_tile<const DEPTH: bool, const OCCUPANCY: bool>(
         let (r, h) = vector_row_half(k);
         let (mut lanes, mut ft, mut nc) = ([[0f32; 8]; 5], [1f32; 8], [0f32; 8]);
         let mut last = 0;
-        if r < rows {
+        if r < rows && 8 * h + 8 <= cols {
+            // A whole vector inside the image: its eight pixels are contiguous, read as fixed-size blocks (the
+            // pixel-by-pixel loop below took about 6 % of the backward's samples).
+            let o = (ty as usize * TS + r) * width + tx as usize * TS + 8 * h;
+            let rgb: &[f32; 24] = cot.v_color[3 * o..3 * o + 24].try_into().expect("24 values");
+            for ch in 0..3 {
+                lanes[ch] = std::array::from_fn(|l| rgb[3 * l + ch]);
+            }
+            if DEPTH {
+                if let Some(d) = cot.v_depth {
+                    lanes[3].copy_from_slice(&d[o..o + 8]);
+                }
+            }
+            if OCCUPANCY {
+                if let Some(d) = cot.v_occupancy {
+                    lanes[4].copy_from_slice(&d[o..o + 8]);
+                }
+            }
+            ft.copy_from_slice(&state.final_t[o..o + 8]);
+            let counts: &[u32; 8] = state.n_contrib[o..o + 8].try_into().expect("8 values");
+            nc = counts.map(|n| n as f32);
+            last = counts.iter().fold(0, |a, &n| a.max(n));
+        } else if r < rows {
             for l in 0..8 {
                 let c = 8 * h + l;
                 if c >= cols {
