@@ -37,7 +37,7 @@ pub fn exp2_neg(x: f32) -> f32 {
 /// [`exp2_neg`] of `N` vectors, each step applied to all of them before the next, so that their `N`
 /// dependency chains overlap (the CPU does not look far enough ahead to overlap them one at a time). The same
 /// operations per lane, so the same bits, whatever `UNROLL` says: Horner's five steps written out (`true`; the
-/// forward walk's and the Jacobians' choice: `rasterize` 0.965 and a Gauss-Newton iteration 0.980 against
+/// forward walk's and the Jacobians' choice: `rasterize` 0.963–0.974 and a Gauss-Newton iteration 0.980 against
 /// the loop, side by side) or left as a loop (`false`; LLVM keeps this iterator chain rolled). The raster
 /// backward keeps the loop: unrolled it ran 9 % fewer instructions but took 1.13–1.17× as long, side by side,
 /// with the samples piling up behind its divisions.
