@@ -272,6 +272,19 @@ fn round_trip_every_degree_is_bit_exact() {
 }
 
 #[test]
+fn a_map_read_holds_no_spare_capacity() {
+    // More vertices than the reader reserves up front (65536), so its arrays grow past their size.
+    let g = scene(7, 70_001, 1);
+    let back = read_bytes(&to_bytes(&g)).unwrap();
+    assert_same(&g, &back);
+    assert_eq!(back.means.capacity(), back.len());
+    assert_eq!(back.log_scales.capacity(), back.len());
+    assert_eq!(back.quats.capacity(), back.len());
+    assert_eq!(back.raw_opacities.capacity(), back.len());
+    assert_eq!(back.sh.capacity(), back.len() * 4 * 3);
+}
+
+#[test]
 fn empty_map_round_trips_with_its_degree() {
     for degree in 0..=3 {
         let g = Gaussians { sh_degree: degree, ..Default::default() };

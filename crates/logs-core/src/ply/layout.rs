@@ -168,9 +168,17 @@ impl<'a> Builder<'a> {
         Ok(())
     }
 
-    pub(super) fn finish(self) -> Result<Gaussians> {
+    pub(super) fn finish(mut self) -> Result<Gaussians> {
         // Every value was checked on the way in; this is a backstop for the sizes.
         self.g.validate().map_err(|e| format_error(self.name, e.to_string()))?;
+        // The arrays grew by doubling past the reservation: without this a map holds up to twice its
+        // parameters for as long as it is loaded (24.1 MB for the 13.8 MB of redkitchen's 150k Gaussians).
+        let g = &mut self.g;
+        g.means.shrink_to_fit();
+        g.log_scales.shrink_to_fit();
+        g.quats.shrink_to_fit();
+        g.raw_opacities.shrink_to_fit();
+        g.sh.shrink_to_fit();
         Ok(self.g)
     }
 }
