@@ -10,9 +10,11 @@ import pycolmap
 import pytest
 from threadpoolctl import threadpool_info
 
+from logs import features as features_module
 from logs.errors import InputError
 from logs.features import (
     Features,
+    SiftConfig,
     extract_sift,
     load_features,
     match_mutual_nn,
@@ -133,6 +135,20 @@ def test_sift_is_deterministic_and_uses_pixel_centres():
     flipped = np.c_[width - mirrored.keypoints[:, 0], mirrored.keypoints[:, 1]]
     dist = np.linalg.norm(f1.keypoints[:, None, :] - flipped[None, :, :], axis=-1).min(axis=1)
     assert np.median(dist) < 1e-3
+
+
+@needs_data
+def test_sift_without_keeping_its_extractor_gives_the_same_features_and_drops_it():
+    image = grey(0)
+    config = SiftConfig(first_octave=0)
+    kept = extract_sift(image, config)
+    assert config in features_module._EXTRACTORS
+    dropped = extract_sift(image, config, keep_extractor=False)
+    assert config not in features_module._EXTRACTORS
+    again = extract_sift(image, config, keep_extractor=False)
+    for name in ("keypoints", "scales", "orientations", "descriptors"):
+        np.testing.assert_array_equal(getattr(dropped, name), getattr(kept, name))
+        np.testing.assert_array_equal(getattr(again, name), getattr(kept, name))
 
 
 def test_sift_on_textureless_and_bad_input():

@@ -6,7 +6,8 @@ Contract:
   (the centre of the top-left pixel is ``(0.5, 0.5)``; pycolmap already returns them so, no shift is added),
   ``scales`` and ``orientations`` ``[N]`` float32, ``descriptors`` ``[N, 128]`` uint8 (COLMAP's quantised
   RootSIFT: unit-L2 float descriptors times 512, clipped to 255). Extraction is single-threaded per image and
-  fully deterministic: the same image gives the same features in the same order.
+  fully deterministic: the same image gives the same features in the same order. The extractor and its scale
+  space are kept for the next call unless ``keep_extractor=False``.
 - `match_mutual_nn(desc1, desc2)` matches two descriptor sets as COLMAP's SIFT matcher does (angles between
   unit descriptors; best angle below ``max_angle`` and below ``ratio`` times the second best, in both
   directions; mutual nearest neighbours only) with one BLAS matrix product. Returns ``[M, 2]`` int64 index
@@ -103,8 +104,15 @@ def read_grey(path: str | os.PathLike[str]) -> np.ndarray:
     return decode_image(Path(path), "grey").astype(np.float32) / 255.0
 
 
-def extract_sift(image: np.ndarray, config: SiftConfig | None = None) -> Features:
-    """SIFT features of a grey image ``[H, W]`` (float in [0, 1] or uint8)."""
+def extract_sift(
+    image: np.ndarray, config: SiftConfig | None = None, keep_extractor: bool = True
+) -> Features:
+    """SIFT features of a grey image ``[H, W]`` (float in [0, 1] or uint8).
+
+    The extractor of each config is kept for the next call, and with it VLFeat's scale space for the last
+    image size (27 MB at 640x480 and ``first_octave=0``, four times that upsampled). ``keep_extractor=False``
+    drops it after this call: for a caller whose next work needs the memory more than the few milliseconds
+    that making the extractor again costs (a query, before its refinement)."""
     image = np.asarray(image)
     if image.ndim != 2:
         raise InputError(f"extract_sift expects a grey [H, W] image, got shape {image.shape}")
@@ -113,7 +121,10 @@ def extract_sift(image: np.ndarray, config: SiftConfig | None = None) -> Feature
     else:
         grey = image.astype(np.float32)
     grey = np.ascontiguousarray(grey)
-    keypoints, descriptors = _extractor(config or SiftConfig()).extract_from_float32_array(grey)
+    config = config or SiftConfig()
+    keypoints, descriptors = _extractor(config).extract_from_float32_array(grey)
+    if not keep_extractor:
+        _EXTRACTORS.pop(config, None)
     kp = np.asarray(pycolmap.keypoints_to_matrix(keypoints), dtype=np.float32).reshape(-1, 4)
     desc = np.asarray(descriptors.data, dtype=np.uint8).reshape(-1, 128)
     if kp.shape[0] == 0:

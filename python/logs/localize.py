@@ -140,7 +140,8 @@ def return_freed_memory() -> None:
 
     A query frees what it allocated (the renders, the Jacobians, SIFT's scale space), but glibc keeps freed
     blocks of its worker threads' arenas mapped: without this a batch's resident memory grew by about 2.5 MB
-    per query (redkitchen, 50-frame map: 558 MB peak over 50 queries, 360 MB with it, and no slower).
+    per query (redkitchen, 50-frame map: 558 MB peak over 50 queries, 360 MB with it, and no slower). Called
+    after each query and between its coarse stage and its refinement.
     """
     if _MALLOC_TRIM is not None:
         _MALLOC_TRIM(0)
@@ -217,6 +218,9 @@ class Localizer:
             )
         pose, refinement = coarse.cam_from_world, None
         map_frame_pose = pose
+        # The coarse stage's freed buffers go back before refinement allocates its own: otherwise glibc keeps
+        # both, and the batch's peak is their sum (redkitchen, 50-frame map: 286-291 MiB against 271-273).
+        return_freed_memory()
         color, intrinsics = load_color(frame, self.downscale)
         if self.config.refine:
             t0 = time.perf_counter()
