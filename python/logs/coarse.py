@@ -205,7 +205,7 @@ class CoarseLocalizer:
         timings: dict[str, float] = {"matching": 0.0, "pnp": 0.0}
         t_start = time.perf_counter()
         # The extractor's scale space (27 MB) is not kept: the refinement that follows a query is the batch's
-        # memory peak, and making the extractor again costs a few milliseconds.
+        # memory peak. Making it again costs about 13 ms a query, its pages faulted in anew.
         query = extract_sift(image, cfg.sift, keep_extractor=False)
         timings["features"] = time.perf_counter() - t_start
         cache = _Correspondences(self, query, timings)

@@ -110,9 +110,10 @@ def extract_sift(
     """SIFT features of a grey image ``[H, W]`` (float in [0, 1] or uint8).
 
     The extractor of each config is kept for the next call, and with it VLFeat's scale space for the last
-    image size (27 MB at 640x480 and ``first_octave=0``, four times that upsampled). ``keep_extractor=False``
-    drops it after this call: for a caller whose next work needs the memory more than the few milliseconds
-    that making the extractor again costs (a query, before its refinement)."""
+    image size (27 MB at 640x480 and ``first_octave=0``, about four times that upsampled).
+    ``keep_extractor=False`` drops it after this call: for a caller whose next work needs the memory more
+    than the time the next call then spends faulting a new scale space in (about 13 ms at 640x480; a query,
+    before its refinement)."""
     image = np.asarray(image)
     if image.ndim != 2:
         raise InputError(f"extract_sift expects a grey [H, W] image, got shape {image.shape}")

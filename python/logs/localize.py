@@ -219,7 +219,7 @@ class Localizer:
         pose, refinement = coarse.cam_from_world, None
         map_frame_pose = pose
         # The coarse stage's freed buffers go back before refinement allocates its own: otherwise glibc keeps
-        # both, and the batch's peak is their sum (redkitchen, 50-frame map: 286-291 MiB against 271-273).
+        # both, and the batch's peak is their sum (redkitchen, 50-frame map: 286-291 MiB against 271-277).
         return_freed_memory()
         color, intrinsics = load_color(frame, self.downscale)
         if self.config.refine:
