@@ -23,7 +23,7 @@ import numpy as np
 from logs import _core
 from logs.coarse import CoarseConfig
 from logs.evaluate import evaluate, markdown_table
-from logs.features import SiftConfig, read_grey
+from logs.features import SiftConfig, read_grey, single_threaded_blas
 from logs.fileio import write_json
 from logs.localize import LocalizeConfig, Localizer, query_frames_from_dataset
 
@@ -124,44 +124,48 @@ def main() -> None:
     times: dict[str, list[float]] = {}
     iterations: dict[str, list[int]] = {}
     paths: dict[str, Counter] = {c: Counter() for c in args.coarse.split(",")}
-    for k, frame in enumerate(frames):
-        coarse_results = {}
-        for coarse_name in paths:
-            loc = next(
-                localizers[n] for n, (c, cfg) in variants.items() if c == coarse_name and not cfg.refine
-            )
-            t0 = time.perf_counter()
-            coarse_results[coarse_name] = loc.coarse.localize(read_grey(frame.image_path), frame.intrinsics)
-            times.setdefault(f"coarse [{coarse_name}]", []).append(time.perf_counter() - t0)
-            for stage, seconds in coarse_results[coarse_name].timings.items():
-                times.setdefault(f"coarse {stage} [{coarse_name}]", []).append(seconds)
-            paths[coarse_name][coarse_results[coarse_name].path or "failed"] += 1
-        for name, loc in localizers.items():
-            coarse = coarse_results[variants[name][0]]
-            if not coarse.ok:
-                estimates[name][frame.name] = None
-                continue
-            if not loc.config.refine:
-                estimates[name][frame.name] = coarse.cam_from_world
-                continue
-            t0 = time.perf_counter()
-            out = loc.refine(frame, coarse)
-            times.setdefault(name, []).append(time.perf_counter() - t0)
-            # One query end to end: its coarse stage and this refinement.
-            times.setdefault(f"{name} end to end", []).append(
-                times[f"coarse [{variants[name][0]}]"][-1] + times[name][-1]
-            )
-            iterations.setdefault(name, []).append(int(out["iterations"]))
-            estimates[name][frame.name] = np.asarray(out["cam_from_world"])
-            if args.no_align:
-                estimates.setdefault(f"{name}, map frame", {})[frame.name] = np.asarray(
-                    out["map_frame_cam_from_world"]
+    # numpy's BLAS on one thread, as `logs localize` runs every query (`Localizer.localize_frame`).
+    with single_threaded_blas():
+        for k, frame in enumerate(frames):
+            coarse_results = {}
+            for coarse_name in paths:
+                loc = next(
+                    localizers[n] for n, (c, cfg) in variants.items() if c == coarse_name and not cfg.refine
                 )
-        print(
-            f"{k + 1}/{len(frames)} {frame.name} "
-            + " ".join(f"{c}={r.path or r.reason}" for c, r in coarse_results.items()),
-            flush=True,
-        )
+                t0 = time.perf_counter()
+                coarse_results[coarse_name] = loc.coarse.localize(
+                    read_grey(frame.image_path), frame.intrinsics
+                )
+                times.setdefault(f"coarse [{coarse_name}]", []).append(time.perf_counter() - t0)
+                for stage, seconds in coarse_results[coarse_name].timings.items():
+                    times.setdefault(f"coarse {stage} [{coarse_name}]", []).append(seconds)
+                paths[coarse_name][coarse_results[coarse_name].path or "failed"] += 1
+            for name, loc in localizers.items():
+                coarse = coarse_results[variants[name][0]]
+                if not coarse.ok:
+                    estimates[name][frame.name] = None
+                    continue
+                if not loc.config.refine:
+                    estimates[name][frame.name] = coarse.cam_from_world
+                    continue
+                t0 = time.perf_counter()
+                out = loc.refine(frame, coarse)
+                times.setdefault(name, []).append(time.perf_counter() - t0)
+                # One query end to end: its coarse stage and this refinement.
+                times.setdefault(f"{name} end to end", []).append(
+                    times[f"coarse [{variants[name][0]}]"][-1] + times[name][-1]
+                )
+                iterations.setdefault(name, []).append(int(out["iterations"]))
+                estimates[name][frame.name] = np.asarray(out["cam_from_world"])
+                if args.no_align:
+                    estimates.setdefault(f"{name}, map frame", {})[frame.name] = np.asarray(
+                        out["map_frame_cam_from_world"]
+                    )
+            print(
+                f"{k + 1}/{len(frames)} {frame.name} "
+                + " ".join(f"{c}={r.path or r.reason}" for c, r in coarse_results.items()),
+                flush=True,
+            )
     out: dict = {"halves": dict(Counter(halves.values()))}
     for half in ("validation", "report", "all"):
         names = [n for n in truth if half == "all" or halves[n] == half]

@@ -8,6 +8,7 @@ import shutil
 
 import numpy as np
 import pytest
+from threadpoolctl import threadpool_info
 from tiny_map import AVAILABLE, MISSING_REASON, QUERIES
 
 from logs import cli
@@ -19,6 +20,10 @@ from logs.poses import read_poses
 
 pytestmark = pytest.mark.skipif(not AVAILABLE, reason=MISSING_REASON)
 ACCEPT_ALL = ["--min-confidence", "0"]  # the tiny map's poses are uncertain at the default threshold
+
+
+def blas_threads() -> list[int]:
+    return [lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"]
 
 
 @pytest.fixture(scope="module")
@@ -125,6 +130,24 @@ def test_no_refine_records_the_pnp_pose_and_no_refinement(world):
     record = result.record()
     assert record["status"] == "ok" and "refinement" not in record
     np.testing.assert_array_equal(record["cam_from_world"], record["coarse_cam_from_world"])
+
+
+def test_a_query_runs_with_numpys_blas_on_one_thread_and_restores_it(world, monkeypatch):
+    localizer = Localizer(world.map_dir, LocalizeConfig(refine=False, min_confidence=0.0))
+    frame = query_frames_from_dataset(world.dataset, "7scenes", None, localizer.info)[0]
+    before = blas_threads()
+    assert before, "numpy's BLAS is not visible to threadpoolctl"
+    seen: list[list[int]] = []
+    localize = localizer._localize_frame
+
+    def recording(frame):
+        seen.append(blas_threads())
+        return localize(frame)
+
+    monkeypatch.setattr(localizer, "_localize_frame", recording)
+    assert localizer.localize_frame(frame).record()["status"] == "ok"
+    assert seen == [[1] * len(before)]
+    assert blas_threads() == before
 
 
 def test_a_query_without_texture_fails_with_its_reason_and_gets_no_pose_line(world, tmp_path):

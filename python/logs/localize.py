@@ -60,7 +60,7 @@ from logs.depth_icp import GridViews, grid_views, refine_with_depth
 from logs.diagnostics import FORMAT as DIAGNOSTICS_FORMAT
 from logs.diagnostics import CoarseRecord, DiagnosticsRecord, read_diagnostics, write_diagnostics
 from logs.errors import InputError
-from logs.features import read_grey
+from logs.features import read_grey, single_threaded_blas
 from logs.fileio import check_distinct, check_output_file, read_bytes
 from logs.geometry import camera_of
 from logs.mapdir import DEPTH_GRID, MAP_JSON, Map, MapInfo
@@ -203,7 +203,11 @@ class Localizer:
     def localize_frame(self, frame: Frame) -> QueryResult:
         """Coarse pose, then refinement, of one query frame (its own pose, if any, is not used)."""
         try:
-            return self._localize_frame(frame)
+            # numpy's BLAS on one thread for the whole query, not only its matching: OpenBLAS's worker threads
+            # otherwise spun after the query's other products, on the cores the refinement runs on (15.9 % of
+            # the CPU samples of `logs localize --depth` on redkitchen-50, under 3 % with this).
+            with single_threaded_blas():
+                return self._localize_frame(frame)
         finally:
             return_freed_memory()
 
