@@ -13,7 +13,7 @@ Contract:
   directions; mutual nearest neighbours only) with one BLAS matrix product. Returns ``[M, 2]`` int64 index
   pairs ``(i1, i2)`` sorted by ``i1``. Swapping the inputs gives the same pairs swapped.
 - `single_threaded_blas()` is a context in which that product (numpy's BLAS) runs on one thread; the query
-  path matches in it (see its docstring).
+  path matches in it, and `logs.localize` runs each whole query in it (see its docstring).
 - `save_features(path, features)` writes ``{name: Features}`` to one ``.npz`` atomically (temp + rename);
   `load_features(path)` reads it back in the same name order.
 """

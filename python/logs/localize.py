@@ -204,8 +204,8 @@ class Localizer:
         """Coarse pose, then refinement, of one query frame (its own pose, if any, is not used)."""
         try:
             # numpy's BLAS on one thread for the whole query, not only its matching: OpenBLAS's worker threads
-            # otherwise spun after the query's other products, on the cores the refinement runs on (15.9 % of
-            # the CPU samples of `logs localize --depth` on redkitchen-50, under 3 % with this).
+            # otherwise spun after a two-thread product of the coarse stage, on the cores the refinement runs on
+            # (15.9 % of the CPU samples of `logs localize --depth` on redkitchen-50, under 3 % with this).
             with single_threaded_blas():
                 return self._localize_frame(frame)
         finally:
