@@ -6,6 +6,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from blas_threads import blas_threads
 from redkitchen_frames import AVAILABLE, MISSING_REASON, half_size_frame
 
 from logs import _core
@@ -95,15 +96,13 @@ def test_when_no_place_gives_a_pose_the_images_are_tried_one_by_one(setup, monke
 
 def test_the_query_is_matched_on_one_blas_thread(setup, monkeypatch):
     # Idle multi-threaded BLAS workers would spin beside the refinement that follows the matching.
-    from threadpoolctl import threadpool_info
-
     import logs.coarse
 
     seen: list[int] = []
     original = logs.coarse.match_mutual_nn
 
     def recording(*args, **kwargs):
-        seen.extend(lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas")
+        seen.extend(blas_threads())
         return original(*args, **kwargs)
 
     monkeypatch.setattr(logs.coarse, "match_mutual_nn", recording)

@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pycolmap
 import pytest
-from threadpoolctl import threadpool_info
+from blas_threads import blas_threads
 
 from logs import features as features_module
 from logs.errors import InputError
@@ -184,10 +184,6 @@ def test_feature_file_round_trip(tmp_path):
     assert not list(tmp_path.glob(".*tmp"))
     with pytest.raises(FileNotFoundError):
         load_features(tmp_path / "missing.npz")
-
-
-def blas_threads() -> list[int]:
-    return [lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"]
 
 
 def test_single_threaded_blas_limits_blas_to_one_thread_and_restores_it():

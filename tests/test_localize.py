@@ -8,7 +8,7 @@ import shutil
 
 import numpy as np
 import pytest
-from threadpoolctl import threadpool_info
+from blas_threads import blas_threads
 from tiny_map import AVAILABLE, MISSING_REASON, QUERIES
 
 from logs import cli
@@ -20,10 +20,6 @@ from logs.poses import read_poses
 
 pytestmark = pytest.mark.skipif(not AVAILABLE, reason=MISSING_REASON)
 ACCEPT_ALL = ["--min-confidence", "0"]  # the tiny map's poses are uncertain at the default threshold
-
-
-def blas_threads() -> list[int]:
-    return [lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"]
 
 
 @pytest.fixture(scope="module")
